@@ -1,0 +1,1 @@
+"""Command line: parsers and wiring only; every command calls library functions."""

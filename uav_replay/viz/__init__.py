@@ -1,0 +1,1 @@
+"""Everything Rerun: entity paths, logging functions, blueprint, read-back."""
