@@ -19,7 +19,7 @@ def _records():
         (Role.RGB_IMAGE, CompressedImageRecord(-5, "iphone_optical", "jpeg", b"\xff\xd8abc")),
         (Role.THERMAL_IMAGE, RawImageRecord.from_array(7, "flir_optical", img)),
         (Role.RGB_INFO, CameraInfoRecord(8, "iphone_optical", 1920, 1080, np.diag([1400.0, 1400.0, 1.0]), np.zeros(5))),
-        (Role.RGB_EXPOSURE, ExposureRecord(9, "iphone_optical", 6400.0, 1 / 32)  # float32-exact),
+        (Role.RGB_EXPOSURE, ExposureRecord(9, "iphone_optical", 6400.0, 1 / 32)),
         (Role.LIDAR, ScanRecord(10, "hokuyo", -np.pi / 2, np.pi / 2, np.pi / 720, 0.0, 0.025, 0.02, 30.0,
                                 np.array([1.0, np.nan, np.inf], np.float32))),
         (Role.VICON_DRONE, TransformRecord(11, "world", "phantom", np.array([1.0, 2.0, 3.0]), q)),
@@ -48,8 +48,13 @@ def test_round_trip_every_record_type(tmp_path) -> None:
             assert np.array_equal(back.to_array(), rec.to_array())
         elif isinstance(rec, ScanRecord):
             np.testing.assert_array_equal(back.ranges_m, rec.ranges_m)
-        elif isinstance(rec, (TransformRecord,)):
+        elif isinstance(rec, TransformsRecord):
+            (a,), (b,) = back.transforms, rec.transforms
+            assert (a.parent_frame, a.child_frame, a.stamp_ns) == (b.parent_frame, b.child_frame, b.stamp_ns)
+            np.testing.assert_allclose(a.rotation_xyzw, b.rotation_xyzw)
+        elif isinstance(rec, TransformRecord):
             np.testing.assert_allclose(back.rotation_xyzw, rec.rotation_xyzw)
+            np.testing.assert_allclose(back.translation_m, rec.translation_m)
         elif isinstance(rec, CameraInfoRecord):
             np.testing.assert_array_equal(back.k, rec.k)
         else:
