@@ -1,0 +1,67 @@
+"""Thermal detector throughput (fps) on 640x512 frames: full frame and with a track ROI.
+
+Baseline measured in the same run: Yen thresholding alone (histogram + threshold) on the full
+frame. Writes ``benchmarks/results/thermal.json``. Goal: >= 500 fps.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from uav_replay.pipeline.thermal import ThermalParams, detect_thermal, roi_around_box, yen_threshold
+
+import cv2
+
+
+def _frames(n: int, rng: np.random.Generator) -> list[np.ndarray]:
+    out = []
+    y = np.linspace(70, 110, 512)[:, None] + np.zeros((1, 640))
+    for k in range(n):
+        img = y + rng.normal(0, 5, (512, 640))
+        x0 = 200 + 3 * k % 200
+        img[250:274, x0:x0 + 40] = 170
+        img[250:256, x0:x0 + 6] = img[250:256, x0 + 34:x0 + 40] = 240
+        img[60:200, 500:600] = 180  # radiator
+        out.append(np.clip(img, 0, 255).astype(np.uint8))
+    return out
+
+
+def _fps(fn, frames, repeat: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(repeat):
+        for f in frames:
+            fn(f)
+    return repeat * len(frames) / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    rng = np.random.default_rng(0)
+    frames = _frames(50, rng)
+    p = ThermalParams()
+    roi = roi_around_box(np.array([300, 240, 360, 284]), (512, 640), scale=3.0, min_size_px=96)
+    for f in frames[:5]:
+        detect_thermal(f, params=p)
+    base = _fps(lambda f: yen_threshold(cv2.calcHist([f], [0], None, [256], [0, 256]).ravel()) and cv2.threshold(f, 128, 1, cv2.THRESH_BINARY), frames, 10)
+    full = _fps(lambda f: detect_thermal(f, params=p), frames, 10)
+    with_roi = _fps(lambda f: detect_thermal(f, params=p, roi_xyxy=roi), frames, 10)
+    res = {"frame_px": [640, 512], "frames": len(frames) * 10,
+           "fps_full_frame": round(full, 1), "fps_track_roi": round(with_roi, 1),
+           "fps_baseline_yen_threshold_only": round(base, 1),
+           "ratio_full_vs_baseline": round(full / base, 3), "ratio_roi_vs_full": round(with_roi / full, 3),
+           "goal_fps": 500, "meets_goal_full": full >= 500, "meets_goal_roi": with_roi >= 500,
+           "loadavg": list(os.getloadavg()), "cpu_count": os.cpu_count(), "python": platform.python_version(),
+           "cv2": cv2.__version__}
+    out = Path(__file__).resolve().parent / "results" / "thermal.json"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(json.dumps(res, indent=2) + "\n")
+    print(json.dumps(res, indent=2))
+
+
+if __name__ == "__main__":
+    main()

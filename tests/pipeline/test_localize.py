@@ -1,0 +1,90 @@
+"""Localisation: a box of known size at known depth back-projects to the known point."""
+
+import numpy as np
+import pytest
+
+from uav_replay.geometry import R_BODY_OPTICAL, intrinsics_from_fov, make_T, project, transform_points, invert_T
+from uav_replay.pipeline.localize import (DroneSize, FusionFilter, FusionMeasurement, LocalizeParams,
+                                          PaperCalibration, finite_difference_velocity,
+                                          localize_geometric, localize_paper)
+
+K = intrinsics_from_fov(640, 512, np.deg2rad(45.0))
+# Camera 1.2 m above the world origin looking along +x (optical z = world x).
+T_WORLD_CAM = make_T(R_BODY_OPTICAL, [0.0, 0.0, 1.2])
+DRONE = DroneSize(width_m=0.3, height_m=0.15)
+
+
+def _box_of(p_world, drone=DRONE):
+    p_cam = transform_points(invert_T(T_WORLD_CAM), p_world)[0]
+    (u, v), = project(K, p_cam[None])[0]
+    w = K[0, 0] * drone.width_m / p_cam[2]
+    h = K[1, 1] * drone.height_m / p_cam[2]
+    return np.array([u - w / 2, v - h / 2, u + w / 2, v + h / 2])
+
+
+def test_known_box_at_known_depth_back_projects_to_the_point():
+    p = np.array([5.0, 0.7, 1.6])
+    est = localize_geometric(_box_of(p), K=K, T_world_cam=T_WORLD_CAM, drone=DRONE)
+    assert est.range_source == "size"
+    np.testing.assert_allclose(est.position_world_m, p, atol=1e-9)
+    assert est.depth_m == pytest.approx(5.0)
+    mean = localize_geometric(_box_of(p), K=K, T_world_cam=T_WORLD_CAM, drone=DRONE,
+                              params=LocalizeParams(size_from="mean"))
+    np.testing.assert_allclose(mean.position_world_m, p, atol=1e-9)
+
+
+def test_lidar_range_is_used_in_plane_and_ignored_off_the_ray():
+    p = np.array([4.0, -0.5, 1.2])
+    box = _box_of(p, DroneSize(0.6, 0.3))   # wrong size: the lidar range must win
+    est = localize_geometric(box, K=K, T_world_cam=T_WORLD_CAM, drone=DRONE, lidar_point_world_m=p,
+                             params=LocalizeParams(lidar_surface_offset_m=0.0))
+    assert est.range_source == "lidar" and est.ray_miss_m < 1e-9
+    np.testing.assert_allclose(est.position_world_m, p, atol=1e-9)
+    far = localize_geometric(box, K=K, T_world_cam=T_WORLD_CAM, drone=DRONE, lidar_point_world_m=p + [0, 2.0, 0])
+    assert far.range_source == "size" and far.ray_miss_m > 1.0
+
+
+def test_paper_method_chain():
+    # in plane: D from the lidar, scale L / l
+    box = np.array([340.0, 236.0, 380.0, 260.0])  # centre (360, 248), width 40 px
+    cal = PaperCalibration.from_crossing(D_m=4.0, L_m=0.3, box_xyxy_px=box)
+    assert (cal.D_c_m, cal.l_c_px, cal.L_c_m) == (4.0, 40.0, 0.3)
+    est = localize_paper(box, K=K, T_world_cam=T_WORLD_CAM, calibration=cal, lidar_D_m=4.0, lidar_L_m=0.3)
+    np.testing.assert_allclose(est.C_P_px, [40.0, -8.0])
+    np.testing.assert_allclose(est.C_R_m, [40 * 0.3 / 40, -8 * 0.3 / 40])
+    assert est.in_plane and est.D_m == 4.0
+    np.testing.assert_allclose(est.position_world_m, [4.0, -0.3, 1.2 + 0.06])
+    # out of plane, half the box width: twice the calibration distance
+    small = np.array([350.0, 242.0, 370.0, 254.0])
+    out = localize_paper(small, K=K, T_world_cam=T_WORLD_CAM, calibration=cal)
+    assert not out.in_plane and out.D_m == pytest.approx(8.0) and out.L_m == 0.3
+
+
+def test_fusion_filter_smooths_and_estimates_velocity():
+    rng = np.random.default_rng(0)
+    ff = FusionFilter()
+    v = np.array([1.0, -0.5, 0.2])
+    dt = 1 / 30
+    errs = []
+    for k in range(150):
+        truth = np.array([3.0, 0.0, 1.5]) + v * dt * k
+        meas = [FusionMeasurement(truth + rng.normal(0, 0.08, 3), "rgb")]
+        if k % 2 == 0:
+            meas.append(FusionMeasurement(truth + rng.normal(0, 0.05, 3), "lidar"))
+        out = ff.step(dt, meas)
+        errs.append(np.linalg.norm(out.position_world_m - truth))
+    assert np.mean(errs[50:]) < 0.06            # below the single-measurement noise (~0.13 m)
+    np.testing.assert_allclose(out.velocity_world_m_s, v, atol=0.25)
+    assert out.n_updates == 2 or out.n_updates == 1
+    coast = ff.step(dt)
+    assert coast.n_updates == 0 and coast.P_post[0, 0] > out.P_post[0, 0]
+    with pytest.raises(ValueError):
+        ff.step(dt, [FusionMeasurement(np.zeros(3), "sonar")])
+
+
+def test_finite_difference_velocity():
+    np.testing.assert_allclose(finite_difference_velocity([0, 0, 0], 0, [1, 2, 3], 500_000_000), [2, 4, 6])
+    with pytest.raises(ValueError):
+        finite_difference_velocity([0, 0, 0], 5, [1, 1, 1], 5)
+    with pytest.raises(ValueError):
+        DroneSize(0.0, 0.1)

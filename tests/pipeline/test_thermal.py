@@ -1,0 +1,118 @@
+"""Thermal detector on synthetic frames with known answers."""
+
+import numpy as np
+import pytest
+
+from uav_replay.pipeline import thermal as th
+from uav_replay.pipeline.thermal import ThermalParams, detect_thermal, roi_around_box, yen_threshold
+
+
+def _frame(rng: np.random.Generator, *, drone_xyxy=None, bg=90.0, noise=6.0) -> np.ndarray:
+    img = rng.normal(bg, noise, (512, 640))
+    if drone_xyxy is not None:
+        x1, y1, x2, y2 = drone_xyxy
+        img[y1 + 3:y2 - 3, x1 + 6:x2 - 6] = 170.0          # warm body
+        for mx, my in ((x1, y1), (x2 - 6, y1), (x1, y2 - 6), (x2 - 6, y2 - 6)):
+            img[my:my + 6, mx:mx + 6] = 240.0              # hot motors at the corners
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def test_yen_threshold_separates_two_modes():
+    h = np.zeros(256)
+    h[50:60] = 1000
+    h[200:210] = 50
+    t = yen_threshold(h)
+    assert 59 <= t < 200
+
+
+def test_yen_threshold_rejects_bad_histogram():
+    with pytest.raises(ValueError):
+        yen_threshold(np.zeros(10))
+    with pytest.raises(ValueError):
+        yen_threshold(np.zeros(256))
+
+
+def test_hot_blob_of_known_box_is_found():
+    rng = np.random.default_rng(1)
+    box = (300, 200, 340, 224)
+    res = detect_thermal(_frame(rng, drone_xyxy=box))
+    assert res.box_xyxy_px is not None
+    np.testing.assert_allclose(res.box_xyxy_px, box, atol=2.0)
+    assert len(res.boxes_xyxy_px) == 1 and 0 < res.score <= 1
+    # intermediates for the frame command
+    assert res.histogram.shape == (256,) and res.histogram.sum() == (512 // 2) * (640 // 2)
+    assert res.raw_mask.shape == res.mask.shape == (512, 640)
+    assert res.mask.sum() >= res.raw_mask.sum()
+    assert any(c.accepted for c in res.candidates)
+
+
+def test_closing_merges_the_motors_into_one_blob():
+    rng = np.random.default_rng(2)
+    img = np.clip(rng.normal(90, 4, (512, 640)), 0, 255).astype(np.uint8)
+    for mx, my in ((300, 200), (307, 200), (300, 207), (307, 207)):   # 4 hot spots 3 px apart
+        img[my:my + 4, mx:mx + 4] = 240
+    merged = detect_thermal(img, params=ThermalParams(closing_px=7, min_area_px=20))
+    apart = detect_thermal(img, params=ThermalParams(closing_px=0, min_area_px=20))
+    assert merged.box_xyxy_px is not None
+    np.testing.assert_allclose(merged.box_xyxy_px, (300, 200, 311, 211), atol=1.0)
+    assert apart.box_xyxy_px is None  # each hot spot alone is under min_area_px
+
+
+def test_empty_noisy_frame_gives_no_box():
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        res = detect_thermal(_frame(rng))
+        assert res.box_xyxy_px is None and len(res.boxes_xyxy_px) == 0 and res.boxes_xyxy_px.shape == (0, 4)
+
+
+def test_smooth_gradient_frame_gives_no_box():
+    # Yen marks a large part of a smooth frame as foreground: no blob may be accepted.
+    y = np.linspace(60, 200, 512)[:, None] + np.zeros((1, 640))
+    rng = np.random.default_rng(4)
+    img = np.clip(y + rng.normal(0, 3, y.shape), 0, 255).astype(np.uint8)
+    res = detect_thermal(img)
+    assert res.histogram[res.yen_threshold + 1:].sum() > 0.1 * res.histogram.sum()  # Yen alone
+    assert res.box_xyxy_px is None
+
+
+def test_large_warm_fixture_is_rejected_but_drone_kept():
+    rng = np.random.default_rng(5)
+    img = _frame(rng, drone_xyxy=(100, 300, 140, 324))
+    img[100:260, 400:560] = 200  # radiator: 160 x 160 px
+    res = detect_thermal(img)
+    assert res.box_xyxy_px is not None
+    np.testing.assert_allclose(res.box_xyxy_px, (100, 300, 140, 324), atol=2.0)
+    big = [c for c in res.candidates if c.area_px > 20000]
+    assert big and all(th.REJECT_AREA_LARGE in c.reasons for c in big)
+
+
+def test_text_row_is_rejected():
+    rng = np.random.default_rng(6)
+    img = np.clip(rng.normal(90, 4, (512, 640)), 0, 255).astype(np.uint8)
+    for k in range(6):  # six glyph-like blocks on one line
+        x = 100 + k * 14
+        img[300:314, x:x + 9] = 250
+    res = detect_thermal(img)
+    assert res.box_xyxy_px is None
+    assert any(th.REJECT_TEXT_ROW in c.reasons for c in res.candidates)
+
+
+def test_roi_limits_the_search_and_keeps_full_frame_coordinates():
+    rng = np.random.default_rng(7)
+    img = _frame(rng, drone_xyxy=(300, 200, 340, 224))
+    img[400:424, 500:540] = 240  # a second hot blob outside the ROI
+    roi = roi_around_box(np.array([295, 195, 345, 230]), img.shape, scale=3.0)
+    res = detect_thermal(img, roi_xyxy=roi)
+    assert len(res.boxes_xyxy_px) == 1
+    np.testing.assert_allclose(res.box_xyxy_px, (300, 200, 340, 224), atol=2.0)
+    assert res.mask.shape == (roi[3] - roi[1], roi[2] - roi[0])
+
+
+def test_options_are_keyword_only_and_input_checked():
+    img = np.zeros((10, 10), np.uint8)
+    with pytest.raises(TypeError):
+        detect_thermal(img, ThermalParams())  # type: ignore[misc]
+    with pytest.raises(ValueError):
+        detect_thermal(np.zeros((10, 10), np.float32))
+    with pytest.raises(ValueError):
+        ThermalParams(min_area_px=0)

@@ -1,0 +1,285 @@
+"""Drone position from a camera box (and the lidar): the paper's method, a geometric one, fusion.
+
+(a) The paper's method: the lidar cluster's length ``L`` (m) and the box width ``l`` (px) give a
+metres-per-pixel scale, so the box centre offset ``C_P`` (px from the principal point) maps to
+``C_R = C_P * L / l`` (m, lateral and vertical); depth ``D_i = D_c * l_c / l_i`` from a
+calibration ``(D_c, l_c)`` taken when the drone crossed the lidar plane (in plane, the lidar's
+``D`` is used directly).
+
+(b) Geometric: back-project the box centre through the recorded intrinsics ``K``; the range along
+that ray comes from the lidar when the drone is in the scan plane (the matching cluster's centre),
+else from the box size and the drone's known width (``z = fx * width_m / w_px``); the camera
+point goes to the world with ``T_world_cam``. :class:`FusionFilter` smooths the world positions
+of every source with a 3D constant-velocity Kalman filter (filterpy), with per-source noise.
+
+Frames: camera optical (x right, y down, z forward), ``world`` = VICON. Lengths in metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from uav_replay.geometry import invert_T, transform_points
+
+SOURCE_RGB = "rgb"
+SOURCE_THERMAL = "thermal"
+SOURCE_LIDAR = "lidar"
+
+
+@dataclass(frozen=True, slots=True)
+class DroneSize:
+    """The drone's known dimensions (m): body width seen side-on, and height."""
+
+    width_m: float
+    height_m: float
+
+    def __post_init__(self) -> None:
+        if not (self.width_m > 0 and self.height_m > 0):
+            raise ValueError(f"expected positive drone dimensions, found {self.width_m} x {self.height_m} m")
+
+
+@dataclass(frozen=True, slots=True)
+class LocalizeParams:
+    """:param size_from: box dimension used for range from size: ``"width"``, ``"height"`` or
+        ``"mean"`` (mean of both depth estimates).
+    :param lidar_surface_offset_m: the lidar sees the drone's near surface; its centre is this much
+        further along the lidar ray (m).
+    :param max_ray_miss_m: a lidar point further than this from the camera ray is not the drone.
+    """
+
+    size_from: str = "width"
+    lidar_surface_offset_m: float = 0.05
+    max_ray_miss_m: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.size_from not in ("width", "height", "mean"):
+            raise ValueError(f"expected size_from in (width, height, mean), found {self.size_from!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class GeometricEstimate:
+    """:param position_world_m / position_cam_m: ``(3,)`` drone centre (m).
+    :param depth_m: optical depth z (m). :param range_source: ``"lidar"`` or ``"size"``.
+    :param ray_cam: ``(3,)`` unit ray through the box centre (optical frame).
+    :param centre_px: ``(2,)`` box centre. :param ray_miss_m: lidar point's distance to the ray (NaN without lidar).
+    """
+
+    position_world_m: np.ndarray
+    position_cam_m: np.ndarray
+    depth_m: float
+    range_source: str
+    ray_cam: np.ndarray
+    centre_px: np.ndarray
+    box_size_px: np.ndarray
+    ray_miss_m: float
+
+
+def _box_centre_size(box_xyxy_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    b = np.asarray(box_xyxy_px, np.float64).reshape(4)
+    w, h = b[2] - b[0], b[3] - b[1]
+    if not (w > 0 and h > 0):
+        raise ValueError(f"expected a box with positive size, found {b.tolist()}")
+    return np.array([(b[0] + b[2]) / 2, (b[1] + b[3]) / 2]), np.array([w, h])
+
+
+def localize_geometric(box_xyxy_px: np.ndarray, *, K: np.ndarray, T_world_cam: np.ndarray, drone: DroneSize,
+                       lidar_point_world_m: np.ndarray | None = None,
+                       T_world_lidar: np.ndarray | None = None,
+                       params: LocalizeParams = LocalizeParams()) -> GeometricEstimate:
+    """Drone centre from a box by back-projection.
+
+    :param box_xyxy_px: ``(4,)`` ``[x1, y1, x2, y2]`` px.
+    :param K: ``(3, 3)`` intrinsics of the (undistorted) camera.
+    :param T_world_cam: ``(4, 4)`` optical camera frame in the world.
+    :param lidar_point_world_m: ``(3,)`` centre of the lidar cluster matched to the drone (world),
+        or None when the drone is out of the scan plane: the range then comes from the box size.
+    :param T_world_lidar: lidar pose, used to push the surface point back by
+        ``params.lidar_surface_offset_m`` along the lidar ray; None skips that correction.
+    """
+    c, size = _box_centre_size(box_xyxy_px)
+    Kinv = np.linalg.inv(np.asarray(K, np.float64))
+    ray = Kinv @ np.array([c[0], c[1], 1.0])
+    ray_unit = ray / np.linalg.norm(ray)
+    miss = float("nan")
+    if lidar_point_world_m is not None:
+        p_w = np.asarray(lidar_point_world_m, np.float64).reshape(3)
+        if T_world_lidar is not None and params.lidar_surface_offset_m:
+            o = np.asarray(T_world_lidar, np.float64)[:3, 3]
+            d = p_w - o
+            p_w = p_w + params.lidar_surface_offset_m * d / max(np.linalg.norm(d), 1e-9)
+        p_c = transform_points(invert_T(np.asarray(T_world_cam, np.float64)), p_w)[0]
+        t = float(p_c @ ray_unit)
+        miss = float(np.linalg.norm(p_c - t * ray_unit))
+        if t > 0 and miss <= params.max_ray_miss_m:
+            p_cam = t * ray_unit
+            src = SOURCE_LIDAR
+        else:
+            lidar_point_world_m = None
+    if lidar_point_world_m is None:
+        fx, fy = float(K[0][0]), float(K[1][1])
+        zw, zh = fx * drone.width_m / size[0], fy * drone.height_m / size[1]
+        z = {"width": zw, "height": zh, "mean": (zw + zh) / 2}[params.size_from]
+        p_cam = ray * z  # ray has z = 1
+        src = "size"
+    p_world = transform_points(np.asarray(T_world_cam, np.float64), p_cam)[0]
+    return GeometricEstimate(p_world, p_cam, float(p_cam[2]), src, ray_unit, c, size, miss)
+
+
+@dataclass(frozen=True, slots=True)
+class PaperCalibration:
+    """The paper's range calibration, taken when the drone crosses the lidar plane.
+
+    :param D_c_m: lidar distance D at that moment (m). :param l_c_px: box width then (px).
+    :param L_c_m: lidar length L then (m), used as the scale while out of the plane.
+    """
+
+    D_c_m: float
+    l_c_px: float
+    L_c_m: float
+
+    @staticmethod
+    def from_crossing(*, D_m: float, L_m: float, box_xyxy_px: np.ndarray) -> "PaperCalibration":
+        _, size = _box_centre_size(box_xyxy_px)
+        return PaperCalibration(float(D_m), float(size[0]), float(L_m))
+
+
+@dataclass(frozen=True, slots=True)
+class PaperEstimate:
+    """Every number of the paper's chain.
+
+    :param C_P_px: ``(2,)`` box centre minus principal point (px). :param l_px: box width (px).
+    :param L_m: object length used (lidar's, or the calibration's out of plane).
+    :param D_m: depth: lidar D in plane, else ``D_c * l_c / l``. :param C_R_m: ``(2,)`` ``C_P * L / l``.
+    :param position_cam_m / position_world_m: ``(3,)`` ``[C_R_x, C_R_y, D]`` and its world image.
+    """
+
+    C_P_px: np.ndarray
+    l_px: float
+    L_m: float
+    D_m: float
+    C_R_m: np.ndarray
+    in_plane: bool
+    position_cam_m: np.ndarray
+    position_world_m: np.ndarray
+
+
+def localize_paper(box_xyxy_px: np.ndarray, *, K: np.ndarray, T_world_cam: np.ndarray,
+                   calibration: PaperCalibration, lidar_D_m: float | None = None,
+                   lidar_L_m: float | None = None) -> PaperEstimate:
+    """The paper's pixel-to-metric localisation.
+
+    :param lidar_D_m / lidar_L_m: the matching cluster's D and L when the drone is in the lidar
+        plane, else None (then ``D = D_c * l_c / l`` and ``L = L_c``).
+    """
+    c, size = _box_centre_size(box_xyxy_px)
+    C_P = c - np.array([float(K[0][2]), float(K[1][2])])
+    l = float(size[0])
+    in_plane = lidar_D_m is not None and lidar_L_m is not None
+    L = float(lidar_L_m) if in_plane else calibration.L_c_m
+    D = float(lidar_D_m) if in_plane else calibration.D_c_m * calibration.l_c_px / l
+    C_R = C_P * L / l
+    p_cam = np.array([C_R[0], C_R[1], D])
+    p_world = transform_points(np.asarray(T_world_cam, np.float64), p_cam)[0]
+    return PaperEstimate(C_P, l, L, D, C_R, in_plane, p_cam, p_world)
+
+
+def finite_difference_velocity(p_prev_m: np.ndarray, t_prev_ns: int, p_m: np.ndarray, t_ns: int) -> np.ndarray:
+    """The paper's ``v = dp / dt`` (m/s) between two estimates; ``(3,)``."""
+    dt = (int(t_ns) - int(t_prev_ns)) * 1e-9
+    if dt <= 0:
+        raise ValueError(f"expected increasing times, found dt = {dt} s")
+    return (np.asarray(p_m, np.float64) - np.asarray(p_prev_m, np.float64)) / dt
+
+
+@dataclass(frozen=True, slots=True)
+class FusionParams:
+    """:param accel_std_m_s2: white-acceleration process noise (m/s^2).
+    :param rgb_std_m / thermal_std_m / lidar_std_m: default isotropic measurement noise per source (m).
+    :param init_vel_std_m_s: initial velocity uncertainty (m/s).
+    """
+
+    accel_std_m_s2: float = 3.0
+    rgb_std_m: float = 0.08
+    thermal_std_m: float = 0.12
+    lidar_std_m: float = 0.05
+    init_vel_std_m_s: float = 2.0
+
+
+@dataclass(frozen=True, slots=True)
+class FusionMeasurement:
+    """:param position_world_m: ``(3,)``. :param source: ``"rgb"``, ``"thermal"`` or ``"lidar"``.
+    :param cov_m2: ``(3, 3)`` covariance overriding the source's default, or None."""
+
+    position_world_m: np.ndarray
+    source: str
+    cov_m2: np.ndarray | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class FusionOutput:
+    """State ``[x, y, z, vx, vy, vz]`` (world, m and m/s) before and after this step's updates."""
+
+    position_world_m: np.ndarray | None
+    velocity_world_m_s: np.ndarray | None
+    x_prior: np.ndarray | None = field(repr=False)
+    P_prior: np.ndarray | None = field(repr=False)
+    x_post: np.ndarray | None = field(repr=False)
+    P_post: np.ndarray | None = field(repr=False)
+    n_updates: int = 0
+
+
+class FusionFilter:
+    """3D constant-velocity filter of the drone's world position. Call :meth:`step` once per bundle."""
+
+    def __init__(self, params: FusionParams = FusionParams()) -> None:
+        self.params = params
+        self._kf: KalmanFilter | None = None
+
+    def _R(self, m: FusionMeasurement) -> np.ndarray:
+        if m.cov_m2 is not None:
+            return np.asarray(m.cov_m2, np.float64).reshape(3, 3)
+        std = {SOURCE_RGB: self.params.rgb_std_m, SOURCE_THERMAL: self.params.thermal_std_m,
+               SOURCE_LIDAR: self.params.lidar_std_m}.get(m.source)
+        if std is None:
+            raise ValueError(f"expected source rgb, thermal or lidar, found {m.source!r}")
+        return np.eye(3) * std * std
+
+    def step(self, dt_s: float, measurements: tuple[FusionMeasurement, ...] | list[FusionMeasurement] = ()) -> FusionOutput:
+        """Predict over ``dt_s`` (s), then update with each measurement in turn."""
+        if dt_s < 0:
+            raise ValueError(f"expected dt_s >= 0, found {dt_s}")
+        kf = self._kf
+        x_prior = P_prior = None
+        meas = list(measurements)
+        if kf is None:
+            if not meas:
+                return FusionOutput(None, None, None, None, None, None, 0)
+            first = meas.pop(0)
+            kf = KalmanFilter(dim_x=6, dim_z=3)
+            kf.H = np.hstack([np.eye(3), np.zeros((3, 3))])
+            kf.x = np.concatenate([np.asarray(first.position_world_m, np.float64).reshape(3), np.zeros(3)]).reshape(6, 1)
+            P = np.zeros((6, 6))
+            P[:3, :3] = self._R(first)
+            P[3:, 3:] = np.eye(3) * self.params.init_vel_std_m_s ** 2
+            kf.P = P
+            self._kf = kf
+            n = 1
+        else:
+            F = np.eye(6)
+            F[:3, 3:] = np.eye(3) * dt_s
+            q = self.params.accel_std_m_s2 ** 2
+            Q = np.zeros((6, 6))
+            Q[:3, :3] = np.eye(3) * q * dt_s ** 4 / 4
+            Q[:3, 3:] = Q[3:, :3] = np.eye(3) * q * dt_s ** 3 / 2
+            Q[3:, 3:] = np.eye(3) * q * dt_s ** 2
+            kf.predict(F=F, Q=Q)
+            x_prior, P_prior = kf.x.reshape(-1).copy(), kf.P.copy()
+            n = 0
+        for m in meas:
+            kf.update(np.asarray(m.position_world_m, np.float64).reshape(3, 1), R=self._R(m))
+            n += 1
+        x = kf.x.reshape(-1).copy()
+        return FusionOutput(x[:3], x[3:], x_prior, P_prior, x, kf.P.copy(), n)

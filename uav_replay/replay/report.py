@@ -1,0 +1,221 @@
+"""The run report: ``report.json``, ``report.md`` (the paper's Tables III and IV beside ours) and
+PNG plots, written next to the ``.rrd``.
+
+Input is plain data gathered by the runner (:class:`ReportData`), so the report can be rebuilt
+from a finished run and tested without running perception.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+# The paper's own figures (Table III: detection; Table IV: position MAE in mm and % of extent).
+PAPER = {
+    "detection": {"rgb": {"correct_rate": 0.92, "fps": 17.0, "hardware": "RTX 2070 Super"},
+                  "thermal": {"correct_rate": 0.86, "fps": 136.0, "hardware": "RTX 2070 Super"}},
+    "position_mae_mm": {"rgb": {"x": 112.1, "y": 34.5, "z": 295.7}, "thermal": {"x": 147.7, "y": 99.8, "z": 409.6}},
+    "position_pct": {"rgb": {"x": 5.1, "y": 1.8, "z": 7.4}, "thermal": {"x": 6.8, "y": 5.3, "z": 10.2}},
+}
+
+
+@dataclass
+class Series:
+    """Per-estimate time series of one source (rgb / thermal / fused), world frame, metres."""
+
+    t_s: list[float] = field(default_factory=list)
+    estimate_m: list[np.ndarray] = field(default_factory=list)
+    truth_m: list[np.ndarray] = field(default_factory=list)
+
+    def add(self, t_s: float, estimate_m: np.ndarray, truth_m: np.ndarray | None) -> None:
+        self.t_s.append(t_s)
+        self.estimate_m.append(np.asarray(estimate_m, float))
+        self.truth_m.append(np.full(3, np.nan) if truth_m is None else np.asarray(truth_m, float))
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = len(self.t_s)
+        return (np.asarray(self.t_s), np.asarray(self.estimate_m).reshape(n, 3), np.asarray(self.truth_m).reshape(n, 3))
+
+
+@dataclass
+class ReportData:
+    """Everything the report shows. ``summary`` is the report.json body (issue #5 keys)."""
+
+    summary: dict[str, Any]
+    series: dict[str, Series] = field(default_factory=dict)
+    truth_t_s: list[float] = field(default_factory=list)
+    truth_m: list[np.ndarray] = field(default_factory=list)
+    check_series: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)  # topic -> {t_s, interval_ms, latency_ms}
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def _fmt(v: Any, spec: str = ".1f") -> str:
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "-"
+    return format(v, spec)
+
+
+def markdown(summary: dict[str, Any]) -> str:
+    """``report.md``: Tables III and IV with the paper's figures beside ours, then extra metrics."""
+    lines = [f"# uav-replay report: {Path(str(summary.get('recording', ''))).name}", ""]
+    frames = summary.get("frames", {})
+    lines += [f"Frames processed: RGB {frames.get('rgb', 0)}, thermal {frames.get('thermal', 0)}. "
+              f"Localization method: {summary.get('method', '-')}.", ""]
+    chk = summary.get("check", {})
+    lines += [f"Timestamp check: **{'passed' if chk.get('passed') else 'FAILED'}** "
+              f"({len(chk.get('problems', []))} problems).", ""]
+    det = summary.get("detection", {})
+    lines += ["## Table III: detection", "",
+              "| modality | correct rate (ours) | correct rate (paper) | avg score | fps (ours, this CPU) | fps (paper, GPU) |",
+              "|---|---|---|---|---|---|"]
+    for m in ("rgb", "thermal"):
+        d, p = det.get(m, {}), PAPER["detection"][m]
+        cr = d.get("correct_rate")
+        lines.append(f"| {m} | {_fmt(None if cr is None else 100 * cr)} % | {100 * p['correct_rate']:.0f} % | "
+                     f"{_fmt(d.get('avg_score'), '.3f')} | {_fmt(d.get('fps'))} | {p['fps']:.0f} |")
+    mae, pct = summary.get("position_mae_mm", {}), summary.get("position_pct", {})
+    lines += ["", "## Table IV: position error (MAE, mm, and % of the trajectory's extent)", "",
+              "| source | X (ours) | X (paper) | Y (ours) | Y (paper) | Z (ours) | Z (paper) |", "|---|---|---|---|---|---|---|"]
+    for m in ("rgb", "thermal", "fused"):
+        row = [m]
+        for ax in "xyz":
+            ours = mae.get(m, {}).get(ax)
+            ours_p = pct.get(m, {}).get(ax)
+            row.append(f"{_fmt(ours)} ({_fmt(ours_p)} %)")
+            paper = PAPER["position_mae_mm"].get(m)
+            row.append(f"{paper[ax]:.1f} ({PAPER['position_pct'][m][ax]:.1f} %)" if paper else "-")
+        lines.append("| " + " | ".join(row) + " |")
+    axes_note = summary.get("axes_note")
+    if axes_note:
+        lines += ["", axes_note]
+    extra = {k: v for k, v in summary.items() if k not in
+             {"recording", "frames", "detection", "position_mae_mm", "position_pct", "method", "check", "axes_note"}}
+    if extra:
+        lines += ["", "## More metrics", "", "```json", json.dumps(extra, indent=2, default=float), "```"]
+    if chk.get("problems"):
+        lines += ["", "## Check problems", ""] + [f"- {p}" for p in chk["problems"][:50]]
+    return "\n".join(lines) + "\n"
+
+
+def _plots(data: ReportData, out_dir: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written: list[Path] = []
+    colours = {"rgb": "tab:green", "thermal": "tab:orange", "fused": "tab:blue"}
+    tt = np.asarray(data.truth_t_s)
+    tm = np.asarray(data.truth_m).reshape(-1, 3)
+
+    fig, axes = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
+    for i, ax_name in enumerate("xyz"):
+        ax = axes[i]
+        if len(tt):
+            ax.plot(tt, tm[:, i], "k-", lw=1.2, label="VICON truth")
+        for name, s in data.series.items():
+            t, e, _ = s.arrays()
+            if len(t):
+                ax.plot(t, e[:, i], ".", ms=2, color=colours.get(name), label=name)
+        ax.set_ylabel(f"{ax_name} (m)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", ncols=4, fontsize=8)
+    axes[-1].set_xlabel("time (s)")
+    fig.suptitle("Position per axis vs VICON truth (world frame)")
+    fig.tight_layout()
+    written.append(out_dir / "position_xyz.png")
+    fig.savefig(written[-1], dpi=110)
+    plt.close(fig)
+
+    fig = plt.figure(figsize=(8, 6.5))
+    ax = fig.add_subplot(projection="3d")
+    if len(tm):
+        ax.plot(tm[:, 0], tm[:, 1], tm[:, 2], "k-", lw=1, label="VICON truth")
+    for name, s in data.series.items():
+        _, e, _ = s.arrays()
+        if len(e):
+            ax.scatter(e[:, 0], e[:, 1], e[:, 2], s=2, color=colours.get(name), label=name)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.legend(fontsize=8)
+    ax.set_title("Trajectory: truth and estimates")
+    fig.tight_layout()
+    written.append(out_dir / "trajectory_3d.png")
+    fig.savefig(written[-1], dpi=110)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
+    for i, ax_name in enumerate("xyz"):
+        for name, s in data.series.items():
+            t, e, tr = s.arrays()
+            if len(t):
+                axes[i].plot(t, 1000 * (e[:, i] - tr[:, i]), ".", ms=2, color=colours.get(name), label=name)
+        axes[i].set_ylabel(f"error {ax_name} (mm)")
+        axes[i].grid(alpha=0.3)
+    axes[0].legend(loc="upper right", ncols=3, fontsize=8)
+    axes[-1].set_xlabel("time (s)")
+    fig.suptitle("Position error over time (estimate - truth)")
+    fig.tight_layout()
+    written.append(out_dir / "error_time.png")
+    fig.savefig(written[-1], dpi=110)
+    plt.close(fig)
+
+    if data.check_series:
+        n = len(data.check_series)
+        fig, axes = plt.subplots(n, 2, figsize=(12, 1.8 * n + 1), squeeze=False)
+        for row, (topic, s) in enumerate(sorted(data.check_series.items())):
+            t = np.asarray(s.get("t_s", []))
+            if len(t) > 1:
+                axes[row, 0].plot(t[1:], np.asarray(s.get("interval_ms", np.diff(t) * 1000))[-len(t) + 1:], lw=0.7)
+            lat = np.asarray(s.get("latency_ms", []))
+            if len(lat):
+                axes[row, 1].plot(t[: len(lat)], lat, lw=0.7, color="tab:red")
+            axes[row, 0].set_ylabel(topic, fontsize=7, rotation=0, ha="right")
+            for c in (0, 1):
+                axes[row, c].grid(alpha=0.3)
+                axes[row, c].tick_params(labelsize=7)
+        axes[0, 0].set_title("inter-arrival interval (ms)")
+        axes[0, 1].set_title("log_time - header.stamp (ms)")
+        fig.tight_layout()
+        written.append(out_dir / "check_timing.png")
+        fig.savefig(written[-1], dpi=100)
+        plt.close(fig)
+    return written
+
+
+def write_report(data: ReportData, out_dir: str | Path, *, plots: bool = True) -> dict[str, Path]:
+    """Write ``report.json``, ``report.md`` and the PNG plots into ``out_dir`` (created).
+
+    Each file is written under a temporary name and renamed, so an interrupted run keeps any
+    earlier report intact.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = {"json": out / "report.json", "md": out / "report.md"}
+    _atomic_write(files["json"], json.dumps(data.summary, indent=2, default=_json_default).encode())
+    _atomic_write(files["md"], markdown(data.summary).encode())
+    if plots:
+        for p in _plots(data, out):
+            files[p.stem] = p
+    return files
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(type(o))
