@@ -1,0 +1,82 @@
+"""``uav-replay check RECORDING [--json] [--config FILE] [--fail-on KINDS]``: timestamp alignment.
+
+Exit 0 when every threshold holds, 1 when some do not (each problem on its own line with its
+time), 2 for unusable input (missing / unreadable recording, bad config).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from uav_replay.errors import EXIT_CHECK_FAILED, EXIT_OK, UsageError
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("check", help="report whether the streams' timestamps line up",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("recording", nargs="+", help="MCAP file(s) or a rosbag2 folder")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--config", help="TOML config ([topics], [clock.<sensor>], [check], [sync])")
+    p.add_argument("--fail-on", help="comma-separated problem kinds that fail the check "
+                                     "(e.g. gap,duplicate,backwards), 'all' or 'none'; default: config, else all "
+                                     "but missing/no_stamp")
+    p.set_defaults(func=run)
+
+
+def _fail_on(text: str | None) -> tuple[str, ...] | None:
+    from uav_replay.replay.check import PROBLEM_KINDS
+
+    if text is None:
+        return None
+    if text == "all":
+        return PROBLEM_KINDS
+    if text == "none":
+        return ()
+    kinds = tuple(k.strip() for k in text.split(",") if k.strip())
+    bad = [k for k in kinds if k not in PROBLEM_KINDS]
+    if bad:
+        raise UsageError(f"--fail-on: unknown kind {bad[0]!r}; expected any of {', '.join(PROBLEM_KINDS)}")
+    return kinds
+
+
+def _fmt(v: float | None, spec: str) -> str:
+    return "-" if v is None or not math.isfinite(v) else format(v, spec)
+
+
+def _print_text(report) -> None:
+    print(f"{report.recording}: {report.duration_s:.3f} s, {len(report.streams)} streams")
+    print(f"{'topic':<28} {'count':>6} {'nom Hz':>7} {'Hz':>8} {'jit p99':>8} {'gaps':>4} {'drops':>5} "
+          f"{'dup':>4} {'back':>4} {'lat med':>8} {'offset':>9} {'drift':>8}")
+    for topic, s in report.streams.items():
+        print(f"{topic:<28} {s.count:>6} {_fmt(s.nominal_hz, 'g'):>7} {_fmt(s.rate_hz, '.3f'):>8} "
+              f"{_fmt(s.jitter_p99_ms, '.2f'):>8} {len(s.gaps):>4} {s.drops:>5} {s.duplicates:>4} {s.backwards:>4} "
+              f"{_fmt(s.latency_ms[1], '.2f'):>8} {_fmt(s.offset_ms, '+.3f'):>9} {_fmt(s.drift_ppm, '+.2f'):>8}")
+    print("(ms; offset to VICON assumes equal latency floors unless configured; drift in ppm)")
+    for p in report.problems:
+        print(p.line())
+    print("PASS" if report.passed else "FAIL")
+
+
+def run(args: argparse.Namespace) -> int:
+    from uav_replay.replay.check import check_recording
+    from uav_replay.replay.config import check_params, load_config
+    from uav_replay.replay.source import open_source
+
+    config = load_config(args.config)
+    params = check_params(config, cli={"fail_on": _fail_on(args.fail_on)})
+    paths = args.recording if len(args.recording) > 1 else args.recording[0]
+    name = ", ".join(args.recording)
+    with open_source(paths, contract=config.contract) as src:
+        report = check_recording(src, params=params, contract=config.contract, recording=name)
+        warnings = list(src.warnings)
+    for w in warnings:
+        print(f"uav-replay check: warning: {w}", file=sys.stderr)
+    if args.json:
+        json.dump(report.to_json(), sys.stdout, indent=1)
+        print()
+    else:
+        _print_text(report)
+    return EXIT_OK if report.passed else EXIT_CHECK_FAILED
