@@ -1,0 +1,476 @@
+"""Replay a recording through every perception stage, one synchronised camera frame at a time.
+
+The runner owns the per-recording state (trackers, lidar background, fusion filter, evaluators)
+and calls the pure stages of ``pipeline/`` in order, timing each call (the stages themselves never
+read the clock). It yields one :class:`FrameResult` per processed frame; the caller decides what to
+do with it (``viz`` logs it to Rerun, ``frame`` dumps it, tests inspect it). Nothing here imports
+rerun.
+
+Order of work for one bundle (a camera frame and its partners, :mod:`uav_replay.replay.sync`):
+modality switch from the ISO in force -> the camera's detector (track-guided window) -> box
+tracker -> lidar scan (once per scan) -> localization (geometric or the paper's) -> 3D fusion ->
+evaluation against VICON and the truth boxes.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any, Iterator
+
+import numpy as np
+
+from uav_replay.errors import MissingStreamError
+from uav_replay.geometry import invert_T, make_T, transform_points
+from uav_replay.pipeline.evaluate import Evaluator
+from uav_replay.pipeline.lidar import LidarBackground, LidarParams, LidarResult, segment_scan
+from uav_replay.pipeline.localize import (DroneSize, FusionFilter, FusionMeasurement, FusionParams, LocalizeParams,
+                                          PaperCalibration, localize_geometric, localize_paper)
+from uav_replay.pipeline.modality import ModalityDecision, ModalityParams, ModalitySwitch
+from uav_replay.pipeline.thermal import ThermalParams, ThermalResult, detect_thermal, roi_around_box
+from uav_replay.pipeline.track import BoxTracker, TrackerInput, TrackerOutput, TrackerParams
+from uav_replay.replay.clock import ClockModel, TimeMode, estimate_clock
+from uav_replay.replay.report import ReportData, Series
+from uav_replay.replay.sync import Bundle, iter_bundles
+from uav_replay.schemas.contract import FRAME_FLIR, FRAME_HOKUYO, FRAME_IPHONE, Role
+from uav_replay.schemas.records import CompressedImageRecord, RawImageRecord, TransformRecord
+
+CAMERA_FRAMES = {"rgb": FRAME_IPHONE, "thermal": FRAME_FLIR}
+IMAGE_ROLES = {"rgb": Role.RGB_IMAGE, "thermal": Role.THERMAL_IMAGE}
+
+
+@dataclass(frozen=True, slots=True)
+class RunParams:
+    """Everything a run can be told. Defaults are the documented configuration.
+
+    :param start_s: / :param end_s: window in seconds from the recording's start (None = open).
+    :param cameras: which cameras to process.
+    :param every: process every N-th frame of each camera (others are skipped entirely).
+    :param method: localization reported as the headline: ``"geometric"`` or ``"paper"``.
+    :param weights: RGB detector weights file; None = the shipped weights.
+    :param drone: the drone's size, used for range from box size (m).
+    :param passthrough: replay and log without perception (a quick look at a recording).
+    """
+
+    start_s: float | None = None
+    end_s: float | None = None
+    cameras: tuple[str, ...] = ("rgb", "thermal")
+    every: int = 1
+    method: str = "geometric"
+    weights: str | None = None
+    time_mode: TimeMode = TimeMode.CORRECTED
+    slop_ms: float = 12.5
+    passthrough: bool = False
+    drone: DroneSize = DroneSize(width_m=0.35, height_m=0.2)
+    thermal: ThermalParams = ThermalParams()
+    tracker_rgb: TrackerParams = TrackerParams(birth_hits=1, max_misses=6)
+    tracker_thermal: TrackerParams = TrackerParams(birth_hits=2, max_misses=5)
+    lidar: LidarParams = LidarParams()
+    modality: ModalityParams = ModalityParams()
+    localize: LocalizeParams = LocalizeParams()
+    fusion: FusionParams = FusionParams()
+    rgb_params: Any = None  # pipeline.rgb.RgbParams; None = its defaults (kept lazy: torch)
+
+    def __post_init__(self) -> None:
+        if self.every < 1:
+            raise ValueError(f"expected every >= 1, found {self.every}")
+        if self.method not in ("geometric", "paper"):
+            raise ValueError(f"expected method 'geometric' or 'paper', found {self.method!r}")
+
+
+@dataclass(slots=True)
+class LidarFrame:
+    """One processed scan: points in the lidar frame and the clusters found."""
+
+    stamp_ns: int
+    points_lidar_m: np.ndarray  # (N, 3) valid returns only
+    cluster_ids: np.ndarray  # (N,) int, -1 = not in a cluster
+    result: LidarResult
+    centres_world_m: np.ndarray  # (K, 3)
+
+
+@dataclass(slots=True)
+class FrameResult:
+    """Everything computed for one camera frame (the unit ``run`` logs and ``frame`` dumps).
+
+    Boxes are ``[x1, y1, x2, y2]`` px in the full image; positions are world frame, m.
+    """
+
+    camera: str
+    index: int
+    t_ns: int
+    bundle: Bundle = field(repr=False)
+    modality: ModalityDecision | None = None
+    active: bool = False  # this camera's modality is the one in use
+    candidates_xyxy_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    candidate_scores: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    detection_xyxy_px: np.ndarray | None = None
+    detection_score: float = 0.0
+    track: TrackerOutput | None = None
+    truth_xyxy_px: np.ndarray | None = None
+    truth_visible: bool = False
+    thermal: ThermalResult | None = field(default=None, repr=False)
+    rgb: Any = field(default=None, repr=False)
+    lidar: LidarFrame | None = None
+    lidar_is_new: bool = False
+    estimate: Any = None  # GeometricEstimate
+    paper: Any = None  # PaperEstimate
+    position_m: np.ndarray | None = None  # this camera's estimate (headline method)
+    fused_m: np.ndarray | None = None
+    truth_m: np.ndarray | None = None
+    latency_ms: dict[str, float] = field(default_factory=dict)
+    segments: tuple[str, ...] = ()
+
+
+def _pose_T(rec: TransformRecord) -> np.ndarray:
+    return make_T(rec.rotation_xyzw, rec.translation_m)
+
+
+@dataclass(slots=True)
+class _Calib:
+    K: np.ndarray
+    width: int
+    height: int
+    T_rig_cam: np.ndarray
+
+
+class Runner:
+    """Run perception over a :class:`~uav_replay.replay.source.Source`.
+
+    :param source: an opened source. :param params: :class:`RunParams`.
+    :param detector: an ``RgbDetector`` to use (tests share one); None loads ``params.weights``
+        the first time an RGB frame needs it.
+    """
+
+    def __init__(self, source, *, params: RunParams = RunParams(), detector: Any = None,
+                 clock: ClockModel | None = None) -> None:
+        self.source = source
+        self.params = params
+        self._detector = detector
+        self.clock = clock
+        roles = {c.topic for c in source.channels}
+        contract = source.contract
+        cams = [c for c in params.cameras if contract.topic(IMAGE_ROLES[c]) in roles]
+        if not cams:
+            wanted = ", ".join(contract.topic(IMAGE_ROLES[c]) for c in params.cameras)
+            raise MissingStreamError(f"expected a camera stream ({wanted}) in the recording, found none")
+        self.cameras = tuple(cams)
+        self.has_vicon = contract.topic(Role.VICON_DRONE) in roles
+        self.has_lidar = contract.topic(Role.LIDAR) in roles
+        self.trackers = {"rgb": BoxTracker(params.tracker_rgb), "thermal": BoxTracker(params.tracker_thermal)}
+        self.switch = ModalitySwitch(params.modality)
+        self.fusion = FusionFilter(params.fusion)
+        self.background: LidarBackground | None = None
+        self.paper_calibration: dict[str, PaperCalibration] = {}
+        self.eval_position = {s: Evaluator() for s in ("rgb", "thermal", "fused")}
+        self.eval_paper = {s: Evaluator() for s in ("rgb", "thermal")}
+        self.eval_detection = {s: Evaluator() for s in ("rgb", "thermal")}
+        self.stage_s: dict[str, list[float]] = {}
+        self.frames = {"rgb": 0, "thermal": 0}
+        self.report = ReportData(summary={}, series={s: Series() for s in ("rgb", "thermal", "fused")})
+        self.trajectories: dict[str, list[np.ndarray]] = {"truth": [], "rgb": [], "thermal": [], "fused": []}
+        self._calib: dict[str, _Calib] = {}
+        self._T_rig_lidar: np.ndarray | None = None
+        self._last_t: dict[str, int] = {}
+        self._fusion_t: int | None = None
+        self._lidar: LidarFrame | None = None
+        self._decision: ModalityDecision | None = None
+        self.t0_ns: int | None = None
+        self.sync_stats = None
+        self.skipped: list[str] = []
+
+    # -- helpers -----------------------------------------------------------------------------
+    def _time(self, stage: str, t0: float, out: FrameResult) -> None:
+        dt = time.perf_counter() - t0
+        out.latency_ms[stage] = 1000.0 * dt
+        s = self.stage_s.setdefault(stage, [0, 0.0])
+        s[0] += 1
+        s[1] += dt
+
+    def detector(self):
+        if self._detector is None:
+            from uav_replay.pipeline.rgb import RgbDetector, RgbParams
+
+            self._detector = RgbDetector.load(self.params.weights, params=self.params.rgb_params or RgbParams())
+        return self._detector
+
+    def _calibration(self, b: Bundle) -> _Calib | None:
+        cam = b.camera
+        if cam in self._calib:
+            return self._calib[cam]
+        if b.camera_info is None or b.tf_static is None:
+            return None
+        T_rig_cam = None
+        for tf in b.tf_static.transforms:
+            if tf.child_frame == b.camera_info.frame_id or tf.child_frame == CAMERA_FRAMES[cam]:
+                T_rig_cam = _pose_T(tf)
+            if tf.child_frame == FRAME_HOKUYO:
+                self._T_rig_lidar = _pose_T(tf)
+        if T_rig_cam is None:
+            return None
+        c = _Calib(np.asarray(b.camera_info.k, float), b.camera_info.width, b.camera_info.height, T_rig_cam)
+        self._calib[cam] = c
+        return c
+
+    def calibration(self, camera: str) -> _Calib | None:
+        return self._calib.get(camera)
+
+    @property
+    def T_rig_lidar(self) -> np.ndarray | None:
+        return self._T_rig_lidar
+
+    # -- the loop ----------------------------------------------------------------------------
+    def frames_iter(self) -> Iterator[FrameResult]:
+        """Yield one :class:`FrameResult` per processed frame, in common-clock order."""
+        p = self.params
+        src = self.source
+        start_ns = src.start_ns
+        if start_ns is None:
+            first = next(iter(src.iter_raw()), None)
+            start_ns = first.log_time_ns if first is not None else 0
+        self.t0_ns = int(start_ns)
+        w0 = None if p.start_s is None else int(start_ns + p.start_s * 1e9)
+        w1 = None if p.end_s is None else int(start_ns + p.end_s * 1e9)
+        if self.clock is None:
+            self.clock = estimate_clock(src, mode=p.time_mode, contract=src.contract)
+        stream = iter_bundles(src, clock=self.clock, cameras=self.cameras, slop_ns=int(p.slop_ms * 1e6),
+                              start_ns=w0, end_ns=w1, contract=src.contract)
+        self.sync_stats = stream.stats
+        for b in stream:
+            if b.index % p.every:
+                continue
+            yield self.step(b)
+
+    def step(self, b: Bundle) -> FrameResult:
+        p = self.params
+        out = FrameResult(b.camera, b.index, b.t_ns, b)
+        self.frames[b.camera] += 1
+        calib = self._calibration(b)
+        T_world_rig = _pose_T(b.T_world_rig) if b.T_world_rig is not None else None
+        if b.T_world_drone is not None:
+            out.truth_m = np.asarray(b.T_world_drone.translation_m, float)
+        if b.truth is not None and b.truth.boxes:
+            tb = b.truth.boxes[0]
+            out.truth_visible = bool(tb.visible)
+            out.truth_xyxy_px = tb.xyxy if tb.visible else None
+        if b.camera == "rgb" and b.iso is not None:
+            self._decision = self.switch.step(b.iso)
+        out.modality = self._decision
+        active_modality = self._decision.modality if self._decision is not None else "rgb"
+        both = self._decision.both_usable if self._decision is not None else True
+        out.active = active_modality == b.camera
+        out.segments = (("dark" if active_modality == "thermal" else "lit"),)
+        if p.passthrough:
+            return out
+
+        # Lidar: once per scan (several camera frames share the nearest scan).
+        if b.scan is not None and self.has_lidar:
+            if self._lidar is None or self._lidar.stamp_ns != b.scan.stamp_ns:
+                t0 = time.perf_counter()
+                self._lidar = self._process_scan(b, T_world_rig)
+                self._time("lidar", t0, out)
+                out.lidar_is_new = True
+            out.lidar = self._lidar
+        in_plane = bool(out.lidar is not None and len(out.lidar.result.clusters) > 0)
+        out.segments += ("in_plane" if in_plane else "out_of_plane",)
+
+        # Detection runs for thermal always, for RGB when light allows (or both usable).
+        run_detector = b.camera == "thermal" or out.active or both
+        dt_s = (b.t_ns - self._last_t[b.camera]) / 1e9 if b.camera in self._last_t else 0.0
+        self._last_t[b.camera] = b.t_ns
+        tracker = self.trackers[b.camera]
+        if run_detector:
+            predicted = tracker.predict_box_xyxy_px(dt_s) if tracker.has_track else None
+            if b.camera == "thermal":
+                t0 = time.perf_counter()
+                img = b.frame.to_array() if isinstance(b.frame, RawImageRecord) else b.frame.decode()[..., 0]
+                self._time("decode", t0, out)
+                t0 = time.perf_counter()
+                roi = roi_around_box(predicted, img.shape[:2]) if predicted is not None else None
+                th = detect_thermal(img, params=p.thermal, roi_xyxy=roi)
+                if roi is not None and th.box_xyxy_px is None:  # lost in the window: search everything
+                    th = detect_thermal(img, params=p.thermal)
+                self._time("detect_thermal", t0, out)
+                out.thermal = th
+                out.candidates_xyxy_px = np.array([c.box_xyxy_px for c in th.candidates], float).reshape(-1, 4)
+                out.candidate_scores = np.array([c.score for c in th.candidates], float)
+                boxes, scores = th.boxes_xyxy_px, th.scores
+            else:
+                t0 = time.perf_counter()
+                img = b.frame.decode() if isinstance(b.frame, CompressedImageRecord) else b.frame.to_array()
+                self._time("decode", t0, out)
+                t0 = time.perf_counter()
+                det = self.detector()
+                res = det.detect(img, roi_xyxy=predicted)
+                if predicted is not None and len(res.boxes_xyxy_px) == 0:
+                    res = det.detect(img)
+                self._time("detect_rgb", t0, out)
+                out.rgb = res
+                out.candidates_xyxy_px, out.candidate_scores = res.candidates_xyxy_px, res.candidate_scores
+                boxes, scores = res.boxes_xyxy_px, res.scores
+            t0 = time.perf_counter()
+            out.track = tracker.step(TrackerInput(dt_s, np.asarray(boxes, float).reshape(-1, 4),
+                                                  np.asarray(scores, float).reshape(-1)))
+            self._time(f"track_{b.camera}", t0, out)
+            if out.track.chosen_index >= 0:
+                out.detection_xyxy_px = np.asarray(boxes[out.track.chosen_index], float)
+                out.detection_score = float(scores[out.track.chosen_index])
+            elif len(boxes) and not tracker.has_track:
+                out.detection_xyxy_px = np.asarray(boxes[0], float)
+                out.detection_score = float(scores[0])
+            if out.truth_visible or out.detection_xyxy_px is not None:
+                self.eval_detection[b.camera].add_detection(out.detection_xyxy_px, out.detection_score,
+                                                            out.truth_xyxy_px, segments=out.segments)
+
+        # Localization from the tracked box (the detection when the track is not confirmed yet).
+        box = out.track.box_xyxy_px if out.track is not None and out.track.box_xyxy_px is not None \
+            and out.detection_xyxy_px is not None else out.detection_xyxy_px
+        if box is not None and calib is not None and T_world_rig is not None:
+            t0 = time.perf_counter()
+            self._localize(out, box, calib, T_world_rig)
+            self._time("localize", t0, out)
+
+        # Fusion: the filter runs on the common clock across both cameras.
+        if self._fusion_t is not None or out.position_m is not None:
+            dt_f = 0.0 if self._fusion_t is None else (b.t_ns - self._fusion_t) / 1e9
+            meas = []
+            if out.position_m is not None and (out.active or b.camera == "thermal"):
+                meas.append(FusionMeasurement(out.position_m, b.camera))
+            fo = self.fusion.step(max(dt_f, 0.0), meas)
+            self._fusion_t = b.t_ns
+            if meas and fo is not None and getattr(fo, "position_world_m", None) is not None:
+                out.fused_m = np.asarray(fo.position_world_m, float)
+
+        self._evaluate(out, calib, T_world_rig)
+        return out
+
+    def _process_scan(self, b: Bundle, T_world_rig: np.ndarray | None) -> LidarFrame:
+        scan = b.scan
+        r = np.asarray(scan.ranges_m, np.float64)
+        ang = scan.angles_rad
+        if self.background is None:
+            self.background = LidarBackground(len(r), self.params.lidar)
+        res = segment_scan(r, ang, background=self.background, params=self.params.lidar)
+        self.background.observe(r, res.foreground_mask)
+        valid = np.isfinite(r)
+        pts = np.stack([r * np.cos(ang), r * np.sin(ang), np.zeros_like(r)], axis=1)
+        ids = np.full(len(r), -1, int)
+        for k, c in enumerate(res.clusters):
+            ids[c.first_beam:c.last_beam + 1] = np.where(res.foreground_mask[c.first_beam:c.last_beam + 1], k, -1)
+        centres = np.array([c.centre_lidar_m for c in res.clusters], float).reshape(-1, 3)
+        if T_world_rig is not None and self._T_rig_lidar is not None and len(centres):
+            centres_w = transform_points(T_world_rig @ self._T_rig_lidar, centres)
+        else:
+            centres_w = np.zeros((0, 3))
+        return LidarFrame(scan.stamp_ns, pts[valid], ids[valid], res, centres_w)
+
+    def _localize(self, out: FrameResult, box: np.ndarray, calib: _Calib, T_world_rig: np.ndarray) -> None:
+        p = self.params
+        T_world_cam = T_world_rig @ calib.T_rig_cam
+        lidar_pt = None
+        cluster = None
+        T_world_lidar = T_world_rig @ self._T_rig_lidar if self._T_rig_lidar is not None else None
+        if out.lidar is not None and len(out.lidar.centres_world_m):
+            # The cluster closest to the camera ray through the box centre is the drone's.
+            c = np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2, 1.0])
+            ray_c = np.linalg.inv(calib.K) @ c
+            ray_w = T_world_cam[:3, :3] @ (ray_c / np.linalg.norm(ray_c))
+            o = T_world_cam[:3, 3]
+            d = out.lidar.centres_world_m - o
+            along = d @ ray_w
+            miss = np.linalg.norm(d - along[:, None] * ray_w, axis=1)
+            k = int(np.argmin(np.where(along > 0, miss, np.inf)))
+            if np.isfinite(miss[k]) and miss[k] <= p.localize.max_ray_miss_m:
+                lidar_pt = out.lidar.centres_world_m[k]
+                cluster = out.lidar.result.clusters[k]
+        est = localize_geometric(box, K=calib.K, T_world_cam=T_world_cam, drone=p.drone,
+                                 lidar_point_world_m=lidar_pt, T_world_lidar=T_world_lidar, params=p.localize)
+        out.estimate = est
+        # The paper's method: calibrate at the first in-plane sighting, then scale by box width.
+        cal = self.paper_calibration.get(out.camera)
+        if cluster is not None and cal is None:
+            cal = PaperCalibration.from_crossing(D_m=cluster.mean_range_m, L_m=cluster.length_m, box_xyxy_px=box)
+            self.paper_calibration[out.camera] = cal
+        if cal is not None:
+            out.paper = localize_paper(box, K=calib.K, T_world_cam=T_world_cam, calibration=cal,
+                                       lidar_D_m=cluster.mean_range_m if cluster is not None else None,
+                                       lidar_L_m=cluster.length_m if cluster is not None else None)
+        if p.method == "paper" and out.paper is not None:
+            out.position_m = np.asarray(out.paper.position_world_m, float)
+        else:
+            out.position_m = np.asarray(est.position_world_m, float)
+
+    def _evaluate(self, out: FrameResult, calib: _Calib | None, T_world_rig: np.ndarray | None) -> None:
+        t_s = (out.t_ns - (self.t0_ns or 0)) / 1e9
+        truth = out.truth_m
+        if truth is not None and out.camera == self.cameras[0]:
+            self.report.truth_t_s.append(t_s)
+            self.report.truth_m.append(truth)
+        R_cam_world = None
+        if calib is not None and T_world_rig is not None:
+            R_cam_world = invert_T(T_world_rig @ calib.T_rig_cam)[:3, :3]
+        if out.position_m is not None:
+            self.report.series[out.camera].add(t_s, out.position_m, truth)
+            if truth is not None:
+                self.eval_position[out.camera].add_position(out.position_m, truth, R_cam_world=R_cam_world,
+                                                            segments=out.segments)
+        if out.paper is not None and truth is not None:
+            self.eval_paper[out.camera].add_position(out.paper.position_world_m, truth, R_cam_world=R_cam_world,
+                                                     segments=out.segments)
+        if out.fused_m is not None:
+            self.report.series["fused"].add(t_s, out.fused_m, truth)
+            if truth is not None:
+                self.eval_position["fused"].add_position(out.fused_m, truth, R_cam_world=R_cam_world,
+                                                         segments=out.segments)
+
+    # -- results -----------------------------------------------------------------------------
+    def summary(self, *, recording: str, check: dict[str, Any] | None = None) -> dict[str, Any]:
+        """The ``report.json`` body (issue #5 keys, plus more)."""
+        stages = {k: {"calls": n, "mean_ms": 1000 * t / n if n else None, "fps": n / t if t > 0 else None}
+                  for k, (n, t) in sorted(self.stage_s.items())}
+        det, mae, pct, extra = {}, {}, {}, {}
+        for m in ("rgb", "thermal"):
+            full = self.eval_detection[m].to_dict()
+            d = full.get("detection", {})
+            stage = stages.get(f"detect_{m}", {})
+            det[m] = {"correct_rate": d.get("correct_rate"), "avg_score": d.get("average_score"),
+                      "fps": stage.get("fps"), "frames_evaluated": d.get("frames"),
+                      "visible_frames": d.get("visible_frames"),
+                      "false_positives_per_1000_frames": d.get("false_positives_per_1000_frames"),
+                      "segments": {k: (v.get("detection") or {}).get("correct_rate")
+                                   for k, v in full.get("segments", {}).items()}}
+        for s in ("rgb", "thermal", "fused"):
+            d = self.eval_position[s].to_dict()
+            mae[s], pct[s] = _axes(d, "mae_mm"), _axes(d, "pct_extent")
+            extra[s] = d
+        paper = {s: self.eval_paper[s].to_dict() for s in ("rgb", "thermal")}
+        return {
+            "recording": recording,
+            "frames": dict(self.frames),
+            "detection": det,
+            "position_mae_mm": mae,
+            "position_pct": pct,
+            "method": self.params.method,
+            "check": check or {"passed": None, "problems": []},
+            "position_detail": extra,
+            "paper_method": {s: {"position_mae_mm": _axes(d, "mae_mm"), "position_pct": _axes(d, "pct_extent")}
+                             for s, d in paper.items()},
+            "stages": stages,
+            "sync": _stats_dict(self.sync_stats),
+            "evaluation": "VICON" if self.has_vicon else "skipped: the recording has no VICON stream",
+            "axes_note": "X, Y, Z are world (VICON) axes; position_detail has camera axes (lateral, vertical, depth).",
+        }
+
+
+def _axes(d: dict[str, Any], key: str) -> dict[str, float | None]:
+    """``{x, y, z}`` of one world-axis statistic (``mae_mm`` or ``pct``) of an Evaluator dict."""
+    w = d.get("position_world") or {}
+    v = w.get({"mae_mm": "mae_mm", "pct_extent": "mae_pct_of_extent"}[key]) or {}
+    return {ax: v.get(ax) for ax in "xyz"}
+
+
+def _stats_dict(stats: Any) -> dict[str, Any]:
+    if stats is None:
+        return {}
+    return {k: dict(getattr(stats, k)) for k in ("frames", "without_scan", "without_pose", "without_iso", "without_truth")
+            if hasattr(stats, k)}

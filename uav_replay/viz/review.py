@@ -1,0 +1,145 @@
+"""Log a run's :class:`~uav_replay.replay.runner.FrameResult` stream into a Rerun recording.
+
+One function per thing logged, called in order by :func:`log_frame`; ``run`` and ``frame`` share
+them, so the single-frame ``.rrd`` of ``frame`` holds exactly what ``run`` logged for that frame.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Iterable
+
+import numpy as np
+
+from uav_replay.replay.runner import FrameResult, Runner
+from uav_replay.schemas.records import CompressedImageRecord, RawImageRecord
+from uav_replay.viz import paths, rrd
+
+
+class ReviewLogger:
+    """Stateful logger for one run: static calibration once, then every frame.
+
+    :param images: log camera images (False = boxes and trajectories only: a tiny ``.rrd``).
+    """
+
+    def __init__(self, rec, runner: Runner, *, images: bool = True) -> None:
+        self.rec = rec
+        self.runner = runner
+        self.images = images
+        self._static_done: set[str] = set()
+        self._rig_done = False
+        self.truth_track: list[np.ndarray] = []
+        self.tracks: dict[str, list[np.ndarray]] = {"rgb": [], "thermal": [], "fused": []}
+        rrd.log_static_styling(rec)
+        rrd.log_scene_box(rec, (10.0, 8.0, 4.0), (0.0, -4.0, 0.0))
+
+    def log_static(self, fr: FrameResult) -> None:
+        """Calibration of this frame's camera (and the rig / lidar mount), once each."""
+        calib = self.runner.calibration(fr.camera)
+        if fr.camera not in self._static_done and calib is not None:
+            rrd.log_camera_calibration(self.rec, fr.camera, K=calib.K, width_px=calib.width, height_px=calib.height,
+                                       T_rig_cam=calib.T_rig_cam)
+            self._static_done.add(fr.camera)
+        if not self._rig_done and fr.bundle.T_world_rig is not None:
+            from uav_replay.geometry import make_T
+
+            T = make_T(fr.bundle.T_world_rig.rotation_xyzw, fr.bundle.T_world_rig.translation_m)
+            rrd.log_rig_pose(self.rec, T)
+            if self.runner.T_rig_lidar is not None:
+                rrd.log_lidar_mount(self.rec, self.runner.T_rig_lidar)
+            self._rig_done = True
+
+    def log_image(self, fr: FrameResult) -> None:
+        frame = fr.bundle.frame
+        if not self.images:
+            return
+        if isinstance(frame, CompressedImageRecord):
+            rrd.log_jpeg(self.rec, fr.camera, frame.data)
+        elif isinstance(frame, RawImageRecord):
+            img = frame.to_array()
+            rrd.log_mono_image(self.rec, fr.camera, img if img.ndim == 2 else img[..., 0])
+
+    def log_boxes(self, fr: FrameResult) -> None:
+        cand = np.asarray(fr.candidates_xyxy_px).reshape(-1, 4)
+        scores = np.asarray(fr.candidate_scores).reshape(-1)
+        rrd.log_boxes(self.rec, fr.camera, "candidates", cand, class_id=paths.CLASS_CANDIDATE,
+                      labels=[f"{s:.2f}" for s in scores])
+        det = np.zeros((0, 4)) if fr.detection_xyxy_px is None else fr.detection_xyxy_px
+        rrd.log_boxes(self.rec, fr.camera, "detection", det, class_id=paths.CLASS_DETECTION,
+                      labels=[f"{fr.camera} {fr.detection_score:.2f}"] if fr.detection_xyxy_px is not None else None)
+        trk = fr.track.predicted_box_xyxy_px if fr.track is not None else None
+        rrd.log_boxes(self.rec, fr.camera, "track", np.zeros((0, 4)) if trk is None else trk,
+                      class_id=paths.CLASS_TRACK, labels=["track prediction"] if trk is not None else None)
+        rrd.log_boxes(self.rec, fr.camera, "truth", np.zeros((0, 4)) if fr.truth_xyxy_px is None else fr.truth_xyxy_px,
+                      class_id=paths.CLASS_TRUTH, labels=["truth"] if fr.truth_xyxy_px is not None else None)
+
+    def log_mask(self, fr: FrameResult) -> None:
+        if fr.camera != "thermal" or fr.thermal is None or not self.images:
+            return
+        th = fr.thermal
+        x1, y1, x2, y2 = (int(v) for v in th.roi_xyxy_px)
+        calib = self.runner.calibration("thermal")
+        h, w = (calib.height, calib.width) if calib is not None else (y2, x2)
+        full = np.zeros((h, w), np.uint8)
+        full[y1:y2, x1:x2] = th.mask[: y2 - y1, : x2 - x1]
+        rrd.log_mask(self.rec, full)
+
+    def log_lidar(self, fr: FrameResult) -> None:
+        if fr.lidar is None or not fr.lidar_is_new:
+            return
+        lf = fr.lidar
+        rrd.log_scan(self.rec, lf.points_lidar_m, lf.cluster_ids)
+        cl = lf.result.clusters
+        rrd.log_clusters(self.rec, np.array([c.centre_lidar_m for c in cl]).reshape(-1, 3),
+                         [f"D {c.mean_range_m:.2f} m  L {c.length_m:.2f} m  N {c.n_points}" for c in cl])
+
+    def log_positions(self, fr: FrameResult) -> None:
+        if fr.truth_m is not None:
+            rrd.log_point(self.rec, paths.VICON_DRONE, fr.truth_m, source="truth", label="VICON")
+            if fr.camera == self.runner.cameras[0]:
+                self.truth_track.append(fr.truth_m)
+        if fr.position_m is not None:
+            rrd.log_point(self.rec, paths.estimate_path(fr.camera), fr.position_m, source=fr.camera)
+            self.tracks[fr.camera].append(fr.position_m)
+        if fr.fused_m is not None:
+            rrd.log_point(self.rec, paths.estimate_path("fused"), fr.fused_m, source="fused")
+            self.tracks["fused"].append(fr.fused_m)
+
+    def log_metrics(self, fr: FrameResult) -> None:
+        if fr.truth_m is not None:
+            for source, p in ((fr.camera, fr.position_m), ("fused", fr.fused_m)):
+                if p is not None:
+                    for i, ax in enumerate("xyz"):
+                        rrd.log_scalar(self.rec, paths.error_path(source, ax), float(p[i] - fr.truth_m[i]))
+        if fr.camera == "rgb" and fr.bundle.iso is not None:
+            rrd.log_scalar(self.rec, paths.METRIC_ISO, fr.bundle.iso)
+        if fr.modality is not None:
+            rrd.log_scalar(self.rec, paths.METRIC_MODALITY, 0.0 if fr.modality.modality == "rgb" else 1.0)
+        for stage, ms in fr.latency_ms.items():
+            rrd.log_scalar(self.rec, paths.latency_path(stage), ms)
+
+    def log_frame(self, fr: FrameResult) -> None:
+        """Everything of one frame, at its common-clock time and camera frame index."""
+        self.log_static(fr)
+        rrd.set_frame_time(self.rec, fr.t_ns, modality=fr.camera, frame=fr.index)
+        self.log_image(fr)
+        self.log_boxes(fr)
+        self.log_mask(fr)
+        self.log_lidar(fr)
+        self.log_positions(fr)
+        self.log_metrics(fr)
+
+    def log_problems(self, problems: Iterable[dict[str, Any]], t0_ns: int) -> None:
+        """The ``check`` problems as TextLog entries at their times."""
+        for p in problems:
+            t_ns = p.get("t_ns")
+            if t_ns is None:
+                t_ns = t0_ns + int(float(p.get("t_s") or 0.0) * 1e9)
+            rrd.set_frame_time(self.rec, int(t_ns))
+            level = "ERROR" if p.get("fails") else "WARN"
+            rrd.log_text(self.rec, f"[{p.get('kind')}] {p.get('topic')}: {p.get('message')}", level=level)
+
+    def finish(self) -> None:
+        """Whole trajectories as static line strips (truth and each estimate)."""
+        rrd.log_trajectory(self.rec, paths.VICON_TRAJECTORY, np.array(self.truth_track), source="truth")
+        for source, pts in self.tracks.items():
+            rrd.log_trajectory(self.rec, paths.estimate_trajectory_path(source), np.array(pts), source=source)

@@ -1,0 +1,186 @@
+"""One whole review run as a library call: source -> check -> runner -> Rerun sink -> report.
+
+``run_recording`` is what ``uav-replay run``, ``demo`` and ``batch`` call. It writes the ``.rrd``
+under a temporary name and renames it when complete; an interrupt (KeyboardInterrupt, which the
+CLI also raises on SIGTERM) stops the replay, but the part done so far is still finished into a
+valid ``.rrd`` and report.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from uav_replay.replay.runner import Runner, RunParams
+
+
+@dataclass(frozen=True, slots=True)
+class RunOutputs:
+    """:param rrd: output ``.rrd`` (None with ``serve_url``). :param report_dir: None = no report.
+    :param serve_url: stream to a viewer at this gRPC URL instead of a file.
+    :param images: log camera images (False = a tiny ``.rrd`` of boxes and trajectories)."""
+
+    rrd: Path | None
+    report_dir: Path | None
+    serve_url: str | None = None
+    images: bool = True
+
+
+@dataclass
+class RunResult:
+    summary: dict[str, Any]
+    rrd: Path | None
+    report_files: dict[str, Path] = field(default_factory=dict)
+    wall_s: float = 0.0
+    recording_s: float = 0.0
+    interrupted: bool = False
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.recording_s / self.wall_s if self.wall_s > 0 else float("nan")
+
+    def summary_text(self) -> str:
+        """The short summary printed at the end of a run."""
+        s = self.summary
+        lines = []
+        if self.interrupted:
+            lines.append("interrupted: the outputs hold everything processed until then")
+        fr = s.get("frames", {})
+        lines.append(f"processed {fr.get('rgb', 0)} RGB + {fr.get('thermal', 0)} thermal frames of "
+                     f"{self.recording_s:.1f} s in {self.wall_s:.1f} s ({self.realtime_factor:.2f}x real time)")
+        for m in ("rgb", "thermal"):
+            d = s.get("detection", {}).get(m, {})
+            if d.get("correct_rate") is not None:
+                lines.append(f"  {m:8s} correct rate {100 * d['correct_rate']:.1f} %   avg score "
+                             f"{(d.get('avg_score') or 0):.3f}   detector {d.get('fps') or 0:.0f} fps")
+        for m in ("rgb", "thermal", "fused"):
+            e = s.get("position_mae_mm", {}).get(m, {})
+            if e.get("x") is not None:
+                lines.append(f"  {m:8s} position MAE x {e['x']:.0f}  y {e['y']:.0f}  z {e['z']:.0f} mm")
+        if s.get("evaluation", "").startswith("skipped"):
+            lines.append(f"  evaluation {s['evaluation']}")
+        chk = s.get("check", {})
+        lines.append(f"  timestamp check: {'passed' if chk.get('passed') else 'FAILED'} "
+                     f"({len(chk.get('problems', []))} problems; see `uav-replay check`)")
+        for w in self.warnings:
+            lines.append(f"  warning: {w}")
+        if self.rrd is not None:
+            lines.append(f"wrote {self.rrd}  (open with: rerun {self.rrd})")
+        if "md" in self.report_files:
+            lines.append(f"wrote {self.report_files['md'].parent}/ (report.json, report.md, PNG plots)")
+        return "\n".join(lines)
+
+
+def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs, config_path: str | None = None,
+                  rate: float = 0.0, progress: bool = True, detector: Any = None) -> RunResult:
+    """Replay ``paths`` through every stage, log to Rerun, write the report.
+
+    :param paths: a recording (file, list of files, rosbag2 folder).
+    :param rate: 1.0 paces frames in real time; 0 runs as fast as possible.
+    """
+    from tqdm import tqdm
+
+    from uav_replay.replay.check import check_recording
+    from uav_replay.replay.clock import estimate_clock
+    from uav_replay.replay.config import check_params, load_config
+    from uav_replay.replay.report import write_report
+    from uav_replay.replay.source import open_source
+    from uav_replay.viz import rrd
+    from uav_replay.viz.blueprint import review_blueprint
+    from uav_replay.viz.review import ReviewLogger
+
+    config = load_config(config_path)
+    t_wall = time.perf_counter()
+    name = str(paths if isinstance(paths, (str, os.PathLike)) else ", ".join(map(str, paths)))
+    with open_source(paths, contract=config.contract) as src:
+        check = check_recording(src, params=check_params(config), contract=config.contract, recording=name)
+        clock = estimate_clock(src, mode=config.mode, contract=config.contract, overrides=config.clock_overrides,
+                               params=config.clock_params)
+        runner = Runner(src, params=params, detector=detector, clock=clock)
+        rec = rrd.new_recording(recording_id=f"uav-replay:{Path(name).name}")
+        tmp = None
+        if outputs.serve_url is not None:
+            rec.connect_grpc(outputs.serve_url, default_blueprint=review_blueprint())
+        elif outputs.rrd is not None:
+            tmp = outputs.rrd.with_name(outputs.rrd.name + ".partial")
+            rrd.save(rec, tmp, review_blueprint())
+        logger = ReviewLogger(rec, runner, images=outputs.images)
+        t0 = src.start_ns or 0
+        logger.log_problems([p.to_json() for p in check.problems], t0)
+        duration_s = check.duration_s
+        if params.end_s is not None:
+            duration_s = min(duration_s, params.end_s)
+        if params.start_s is not None:
+            duration_s -= params.start_s
+        bar = tqdm(total=round(max(duration_s, 0.0), 1), unit="s rec", desc="run", disable=not progress,
+                   dynamic_ncols=True, bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}, {rate_fmt}]")
+        interrupted = False
+        t_first = None
+        wall_first = None
+        last_t = None
+        try:
+            for fr in runner.frames_iter():
+                if t_first is None:
+                    t_first, wall_first = fr.t_ns, time.perf_counter()
+                if rate > 0:  # pace: frame time relative to the first, scaled
+                    ahead = (fr.t_ns - t_first) / 1e9 / rate - (time.perf_counter() - wall_first)
+                    if ahead > 0:
+                        time.sleep(ahead)
+                logger.log_frame(fr)
+                last_t = fr.t_ns
+                bar.update(round((fr.t_ns - t_first) / 1e9 - bar.n, 3) if fr.t_ns > t_first else 0)
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            bar.close()
+        logger.finish()
+        rec.flush()
+        warnings = list(src.warnings)
+        summary = runner.summary(recording=name, check={"passed": check.passed,
+                                                        "problems": [p.line() for p in check.problems]})
+        if interrupted:
+            summary["interrupted"] = True
+    rec_s = 0.0 if t_first is None or last_t is None else (last_t - t_first) / 1e9
+    rrd_path = None
+    if tmp is not None:
+        del rec, logger  # the file sink finishes when the stream is dropped
+        import gc
+
+        gc.collect()
+        os.replace(tmp, outputs.rrd)
+        rrd_path = outputs.rrd
+    wall = time.perf_counter() - t_wall
+    summary["wall_s"] = wall
+    summary["recording_s"] = rec_s
+    summary["realtime_factor"] = rec_s / wall if wall > 0 else None
+    files: dict[str, Path] = {}
+    if outputs.report_dir is not None:
+        runner.report.summary = summary
+        runner.report.check_series = _check_series(check)
+        files = write_report(runner.report, outputs.report_dir)
+    return RunResult(summary, rrd_path, files, wall, rec_s, interrupted, warnings)
+
+
+def _check_series(check) -> dict[str, dict[str, Any]]:
+    """Per-topic arrays for the report's timing plot (inter-arrival interval, log - stamp)."""
+    import numpy as np
+
+    out: dict[str, dict[str, Any]] = {}
+    series = getattr(check, "series", {}) or {}
+    t0 = None
+    for topic, s in series.items():
+        log = np.asarray(getattr(s, "log_ns", getattr(s, "log", [])), np.int64)
+        stamp = np.asarray(getattr(s, "stamp_ns", getattr(s, "stamp", [])), np.int64)
+        if len(log) == 0:
+            continue
+        t0 = log.min() if t0 is None else min(t0, log.min())
+        out[topic] = {"log": log, "stamp": stamp}
+    for topic, d in out.items():
+        t = (d["log"] - t0) / 1e9
+        lat = (d["log"] - d["stamp"]) / 1e6 if len(d["stamp"]) == len(d["log"]) else np.zeros(0)
+        out[topic] = {"t_s": t, "interval_ms": np.diff(t) * 1000, "latency_ms": lat}
+    return out
