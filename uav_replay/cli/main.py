@@ -38,7 +38,7 @@ log = logging.getLogger("uav_replay")
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The whole parser; ``only`` limits it to one command's module (faster start-up)."""
-    parser = argparse.ArgumentParser(prog="uav-replay", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="uav-replay", description="Replay synchronised MCAP recordings of a UAV sensor rig through perception into Rerun.")
     parser.add_argument("--version", action="version", version=f"uav-replay {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")

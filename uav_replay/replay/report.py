@@ -107,6 +107,11 @@ def markdown(summary: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _legend(ax, **kw) -> None:
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**kw)
+
+
 def _plots(data: ReportData, out_dir: Path) -> list[Path]:
     import matplotlib
 
@@ -129,7 +134,7 @@ def _plots(data: ReportData, out_dir: Path) -> list[Path]:
                 ax.plot(t, e[:, i], ".", ms=2, color=colours.get(name), label=name)
         ax.set_ylabel(f"{ax_name} (m)")
         ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", ncols=4, fontsize=8)
+    _legend(axes[0], loc="upper right", ncols=4, fontsize=8)
     axes[-1].set_xlabel("time (s)")
     fig.suptitle("Position per axis vs VICON truth (world frame)")
     fig.tight_layout()
@@ -148,7 +153,7 @@ def _plots(data: ReportData, out_dir: Path) -> list[Path]:
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
-    ax.legend(fontsize=8)
+    _legend(ax, fontsize=8)
     ax.set_title("Trajectory: truth and estimates")
     fig.tight_layout()
     written.append(out_dir / "trajectory_3d.png")
@@ -163,7 +168,7 @@ def _plots(data: ReportData, out_dir: Path) -> list[Path]:
                 axes[i].plot(t, 1000 * (e[:, i] - tr[:, i]), ".", ms=2, color=colours.get(name), label=name)
         axes[i].set_ylabel(f"error {ax_name} (mm)")
         axes[i].grid(alpha=0.3)
-    axes[0].legend(loc="upper right", ncols=3, fontsize=8)
+    _legend(axes[0], loc="upper right", ncols=3, fontsize=8)
     axes[-1].set_xlabel("time (s)")
     fig.suptitle("Position error over time (estimate - truth)")
     fig.tight_layout()

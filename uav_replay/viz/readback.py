@@ -55,4 +55,4 @@ def components(path: str | Path) -> dict[str, set[str]]:
 
 
 def has_blueprint(path: str | Path) -> bool:
-    return len(list(rr.chunk.RrdReader(path).blueprints)) > 0
+    return len(rr.chunk.RrdReader(path).blueprints()) > 0

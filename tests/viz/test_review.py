@@ -1,0 +1,127 @@
+"""End to end: a short simulated recording through ``run``; the .rrd read back with the Rerun SDK."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.helpers import copy_without
+from uav_replay.cli.main import main
+from uav_replay.replay.runner import Runner, RunParams
+from uav_replay.replay.source import open_source
+from uav_replay.viz import paths, readback
+from uav_replay.viz.session import RunOutputs, run_recording
+
+THERMAL_ONLY = RunParams(cameras=("thermal",))
+
+
+@pytest.fixture(scope="module")
+def thermal_run(sim_recording, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    res = run_recording(sim_recording, params=THERMAL_ONLY, outputs=RunOutputs(out / "r.rrd", out / "report"),
+                        progress=False)
+    with open_source(sim_recording) as src:
+        frames = list(Runner(src, params=THERMAL_ONLY).frames_iter())
+    return res, frames, out
+
+
+def test_entity_tree_and_blueprint(thermal_run) -> None:
+    res, _, _ = thermal_run
+    ents = readback.entity_paths(res.rrd)
+    for e in (paths.image_path("thermal"), paths.boxes_path("thermal", "truth"), paths.mask_path(), paths.LIDAR_SCAN,
+              paths.VICON_DRONE, paths.VICON_TRAJECTORY, paths.camera_path("thermal"), paths.LOG):
+        assert "/" + e in ents, e
+    assert readback.has_blueprint(res.rrd)
+
+
+def test_one_image_per_frame_at_bundle_times(thermal_run) -> None:
+    res, frames, _ = thermal_run
+    times, _ = readback.column(res.rrd, paths.image_path("thermal"), "Image:buffer")
+    assert times == [f.t_ns for f in frames]
+    assert res.summary["frames"]["thermal"] == len(frames) > 50
+
+
+def test_logged_boxes_equal_pipeline_output(thermal_run) -> None:
+    res, frames, _ = thermal_run
+    times, values = readback.column(res.rrd, paths.boxes_path("thermal", "truth"), "Boxes2D:half_sizes")
+    want = {f.t_ns: f.truth_xyxy_px for f in frames if f.truth_xyxy_px is not None}
+    got = {t: v for t, v in zip(times, values) if v}
+    assert set(got) == set(want)
+    t = next(iter(want))
+    half = (want[t][2:] - want[t][:2]) / 2
+    np.testing.assert_allclose(got[t][0], half, atol=1e-3)
+    times, values = readback.column(res.rrd, paths.boxes_path("thermal", "detection"), "Boxes2D:half_sizes")
+    det = {f.t_ns: f.detection_xyxy_px for f in frames if f.detection_xyxy_px is not None}
+    assert {t for t, v in zip(times, values) if v} == set(det)
+
+
+def test_trajectories_have_one_point_per_frame(thermal_run) -> None:
+    res, frames, _ = thermal_run
+    _, strips = readback.column(res.rrd, paths.VICON_TRAJECTORY, "LineStrips3D:strips")
+    assert len(strips[-1][0]) == sum(f.truth_m is not None for f in frames)
+    _, est = readback.column(res.rrd, paths.estimate_trajectory_path("thermal"), "LineStrips3D:strips")
+    assert len(est[-1][0]) == sum(f.position_m is not None for f in frames)
+
+
+def test_report_files_and_keys(thermal_run) -> None:
+    res, _, out = thermal_run
+    rep = json.loads((out / "report" / "report.json").read_text())
+    for key in ("recording", "frames", "detection", "position_mae_mm", "position_pct", "method", "check"):
+        assert key in rep
+    assert set(rep["detection"]["thermal"]) >= {"correct_rate", "avg_score", "fps"}
+    assert set(rep["position_mae_mm"]["thermal"]) == {"x", "y", "z"}
+    for png in ("position_xyz.png", "trajectory_3d.png", "error_time.png", "check_timing.png"):
+        assert (out / "report" / png).stat().st_size > 10_000
+    assert "Table III" in (out / "report" / "report.md").read_text()
+
+
+def test_rerun_verify_accepts_the_file(thermal_run, tmp_path) -> None:
+    res, _, _ = thermal_run
+    rerun = Path(sys.executable).parent / "rerun"
+    proc = subprocess.run([str(rerun), "rrd", "verify", str(res.rrd)], capture_output=True, text=True,
+                          env={"HOME": str(tmp_path), "PATH": "/usr/bin:/bin"}, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+
+
+def test_no_camera_exits_5(sim_recording, tmp_path, capsys) -> None:
+    rec = copy_without(sim_recording, tmp_path / "nocam.mcap",
+                       drop_topics=["/iphone/image/compressed", "/flir/image"])
+    assert main(["run", str(rec), "-o", str(tmp_path / "x.rrd"), "--no-progress"]) == 5
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "camera" in err
+
+
+def test_no_vicon_runs_and_says_evaluation_skipped(sim_recording, tmp_path, capsys) -> None:
+    rec = copy_without(sim_recording, tmp_path / "novicon.mcap",
+                       drop_topics=["/vicon/phantom/phantom", "/vicon/rig/rig"])
+    code = main(["run", str(rec), "-o", str(tmp_path / "x.rrd"), "--cameras", "thermal", "--no-progress",
+                 "--end", "1.0"])
+    assert code == 0
+    assert "evaluation skipped" in capsys.readouterr().out
+
+
+def test_no_lidar_falls_back_to_box_size(sim_recording, tmp_path) -> None:
+    rec = copy_without(sim_recording, tmp_path / "nolidar.mcap", drop_topics=["/hokuyo/scan"])
+    with open_source(rec) as src:
+        frames = list(Runner(src, params=RunParams(cameras=("thermal",), end_s=1.5)).frames_iter())
+    sources = {f.estimate.range_source for f in frames if f.estimate is not None}
+    assert sources == {"size"}
+
+
+def test_unknown_topic_mapping_exits_2(sim_recording, tmp_path, capsys) -> None:
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text('[topics]\ncamera = "/x"\n')
+    assert main(["run", str(sim_recording), "-o", str(tmp_path / "x.rrd"), "--config", str(cfg)]) == 2
+    assert "unknown role 'camera'" in capsys.readouterr().err
+
+
+def test_existing_output_kept_without_force(sim_recording, tmp_path) -> None:
+    out = tmp_path / "x.rrd"
+    out.write_bytes(b"earlier")
+    assert main(["run", str(sim_recording), "-o", str(out), "--cameras", "thermal", "--no-progress"]) == 4
+    assert out.read_bytes() == b"earlier"

@@ -1,0 +1,81 @@
+"""``uav-replay frame RECORDING (--at S | --index N) [--stream rgb|thermal] -o DIR``: one frame, every stage.
+
+Replays from the start (or ``--start``) with the same pipeline options as ``run``, so the numbers
+written equal what ``run`` logged for that frame. Writes PNGs, ``frame.json`` and ``frame.rrd``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from uav_replay.errors import OutputExistsError
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("frame", help="dump every intermediate of one frame (PNGs + JSON + rrd)",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("recording", nargs="+", help="MCAP file(s) or a rosbag2 folder")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--at", type=float, help="first frame at/after this time, seconds from the recording's start")
+    g.add_argument("--index", type=int, help="frame number of the stream (from 0)")
+    p.add_argument("--stream", choices=("rgb", "thermal"), default="rgb")
+    p.add_argument("-o", "--output", required=True, help="output folder")
+    p.add_argument("--start", type=float, help="replay from here (seconds); use the same value as for run")
+    p.add_argument("--config", help="TOML config, as for run")
+    p.add_argument("--cameras", default="rgb,thermal", help="cameras processed on the way (as for run)")
+    p.add_argument("--method", choices=("geometric", "paper"), default="geometric")
+    p.add_argument("--lidar-length", choices=("geometric", "paper"), default="geometric")
+    p.add_argument("--iso-threshold", type=float, default=6400.0)
+    p.add_argument("--weights", help="RGB detector weights (default: shipped)")
+    p.add_argument("--force", action="store_true", help="overwrite files in an existing output folder")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from uav_replay.cli.run import params_from_args
+    from uav_replay.replay.clock import estimate_clock
+    from uav_replay.replay.config import load_config
+    from uav_replay.replay.frame_dump import find_frame, write_frame_artifacts
+    from uav_replay.replay.runner import Runner
+    from uav_replay.replay.source import open_source
+    from uav_replay.viz import rrd
+    from uav_replay.viz.blueprint import review_blueprint
+    from uav_replay.viz.review import ReviewLogger
+
+    out = Path(args.output)
+    if out.exists() and any(out.iterdir()) and not args.force:
+        raise OutputExistsError(f"{out} exists and is not empty; pass --force to overwrite its files")
+    ns = argparse.Namespace(**vars(args), end=None, every=1, passthrough=False)
+    cams = set(ns.cameras.split(",")) | {args.stream}
+    ns.cameras = ",".join(sorted(cams))
+    params = params_from_args(ns)
+    config = load_config(args.config)
+    paths = args.recording if len(args.recording) > 1 else args.recording[0]
+    with open_source(paths, contract=config.contract) as src:
+        clock = estimate_clock(src, mode=config.mode, contract=config.contract, overrides=config.clock_overrides,
+                               params=config.clock_params)
+        runner = Runner(src, params=params, clock=clock)
+        fr = find_frame(runner, camera=args.stream, index=args.index, at_s=args.at)
+        files = write_frame_artifacts(fr, runner, out)
+        rec = rrd.new_recording(recording_id=f"uav-replay-frame:{fr.camera}:{fr.index}")
+        tmp = out / "frame.rrd.partial"
+        rrd.save(rec, tmp, review_blueprint())
+        logger = ReviewLogger(rec, runner)
+        logger.log_frame(fr)
+        rec.flush()
+        del logger, rec
+    import gc
+    import os
+
+    gc.collect()
+    os.replace(tmp, out / "frame.rrd")
+    files["rrd"] = out / "frame.rrd"
+    t_s = (fr.t_ns - runner.t0_ns) / 1e9
+    print(f"{fr.camera} frame {fr.index} at {t_s:.3f} s: detection "
+          f"{'none' if fr.detection_xyxy_px is None else [round(float(v), 1) for v in fr.detection_xyxy_px]}"
+          f" (score {fr.detection_score:.2f}), truth "
+          f"{'none' if fr.truth_xyxy_px is None else [round(float(v), 1) for v in fr.truth_xyxy_px]}")
+    for name, path in sorted(files.items()):
+        print(f"  {name:10s} {path}")
+    return 0
