@@ -116,3 +116,72 @@ def test_options_are_keyword_only_and_input_checked():
         detect_thermal(np.zeros((10, 10), np.float32))
     with pytest.raises(ValueError):
         ThermalParams(min_area_px=0)
+
+
+# -- static warm fixtures: hot-core preference and the static-heat model --------------------------
+
+def _scene(rng: np.random.Generator, drone_x: int) -> np.ndarray:
+    """A static uniform warm plate (brighter and larger than the drone's body) and a moving drone."""
+    img = _frame(rng, drone_xyxy=(drone_x, 300, drone_x + 40, 324))
+    img[100:140, 450:490] = 200  # the lamp: uniform, high contrast, no hot core
+    return img
+
+
+def test_hot_core_ranks_the_drone_above_a_uniform_warm_plate():
+    res = detect_thermal(_scene(np.random.default_rng(8), 100))
+    assert len(res.boxes_xyxy_px) == 2  # both pass every single-frame check
+    np.testing.assert_allclose(res.box_xyxy_px, (100, 300, 140, 324), atol=2.0)
+    plate = next(c for c in res.candidates if c.box_xyxy_px[0] >= 440)
+    drone = next(c for c in res.candidates if c.box_xyxy_px[0] < 200)
+    assert plate.core == pytest.approx(0.0, abs=0.01)  # uniform plate
+    assert drone.core == pytest.approx((240 - 170) / (240 - 90), abs=0.05)  # motors over the body
+    assert res.scores[0] > res.scores[1] and res.boxes_xyxy_px[1][0] == 450
+    # without the core term the plate (contrast saturates both) would tie the drone
+    flat = detect_thermal(_scene(np.random.default_rng(8), 100), params=ThermalParams(core_weight=0.0))
+    assert flat.scores[0] == pytest.approx(flat.scores[1])
+
+
+def test_static_model_rejects_a_fixture_and_keeps_the_moving_drone():
+    rng = np.random.default_rng(9)
+    model = th.StaticHeatModel((512, 640), params=th.StaticHeatParams(tau_s=1.0, warmup_s=0.5))
+    p = ThermalParams(core_weight=0.0)  # the static model alone must separate them
+    dt = 1 / 30
+    found = []
+    for k in range(45):  # 1.5 s; the drone moves 3 px per frame (90 px/s)
+        x = 60 + 3 * k
+        img = _scene(rng, x)
+        res = detect_thermal(img, params=p, static=model)
+        if k >= 20:  # after the warm-up: the plate is static heat, the drone is the only box
+            plate = next(c for c in res.candidates if c.box_xyxy_px[0] >= 440)
+            assert th.REJECT_STATIC in plate.reasons and plate.static_fraction > 0.9
+            assert len(res.boxes_xyxy_px) == 1
+            found.append(res.box_xyxy_px)
+            np.testing.assert_allclose(res.box_xyxy_px, (x, 300, x + 40, 324), atol=2.0)
+        model.observe(img, res.threshold, dt_s=0.0 if k == 0 else dt)
+    assert len(found) == 25
+    hot = model.hot_fraction
+    assert hot.shape == (128, 160)
+    assert hot[110 // 4, 470 // 4] == pytest.approx(1.0)
+    assert hot[312 // 4, 100 // 4] < 0.5  # a pixel the drone crossed
+
+
+def test_static_model_warmup_and_input_checks():
+    model = th.StaticHeatModel((8, 8), params=th.StaticHeatParams(stride_px=2, warmup_s=0.1))
+    assert model.static_cells() is None
+    img = np.zeros((8, 8), np.uint8)
+    img[:2, :2] = 200
+    model.observe(img, 100, dt_s=0.0)
+    assert model.static_cells() is None  # no time seen yet
+    model.observe(img, 100, dt_s=0.2)
+    cells = model.static_cells()
+    assert cells is not None and cells.shape == (4, 4) and cells[0, 0] and cells.sum() == 1
+    with pytest.raises(ValueError):
+        model.observe(np.zeros((4, 4), np.uint8), 100, dt_s=0.1)
+    with pytest.raises(ValueError):
+        model.observe(img, 100, dt_s=-1.0)
+    with pytest.raises(ValueError):
+        detect_thermal(np.zeros((10, 10), np.uint8), static=model)
+    with pytest.raises(TypeError):
+        model.observe(img, 100, 0.1)  # type: ignore[misc]
+    with pytest.raises(ValueError):
+        th.StaticHeatParams(tau_s=0.0)

@@ -33,6 +33,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="TOML config ([topics], [clock.<sensor>], [sync], [check])")
     p.add_argument("--cameras", default="rgb,thermal", help="cameras to process: rgb,thermal")
     p.add_argument("--every", type=int, default=1, help="process every N-th frame of each camera")
+    p.add_argument("--workers", type=int, default=1, help="threads decoding frames ahead of the pipeline (0 = inline)")
     p.add_argument("--method", choices=("geometric", "paper"), default="geometric",
                    help="localization reported as the headline (both are always computed)")
     p.add_argument("--lidar-length", choices=("geometric", "paper"), default="geometric",
@@ -61,6 +62,8 @@ def params_from_args(args: argparse.Namespace):
     bad = [c for c in cameras if c not in ("rgb", "thermal")]
     if bad or not cameras:
         raise UsageError(f"--cameras: expected rgb and/or thermal, found {args.cameras!r}")
+    if getattr(args, "workers", 1) < 0:
+        raise UsageError(f"--workers: expected >= 0, found {args.workers}")
     if args.every < 1:
         raise UsageError(f"--every: expected >= 1, found {args.every}")
     if args.start is not None and args.end is not None and args.end <= args.start:
@@ -70,7 +73,7 @@ def params_from_args(args: argparse.Namespace):
     base = RunParams()
     band = min(base.modality.band_iso, args.iso_threshold / 2)
     return replace(base, start_s=args.start, end_s=args.end, cameras=cameras, every=args.every, method=args.method,
-                   weights=args.weights, passthrough=args.passthrough,
+                   weights=args.weights, passthrough=args.passthrough, workers=getattr(args, "workers", 1),
                    lidar=replace(LidarParams(), length_formula=args.lidar_length),
                    modality=replace(ModalityParams(), iso_threshold=args.iso_threshold, band_iso=band))
 

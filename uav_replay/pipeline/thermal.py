@@ -8,6 +8,13 @@ small hot object: bounded area, contrast against their surroundings, fill ratio,
 a line of thin text strokes (the on-screen overlay of real Anti-UAV frames). Every intermediate is
 kept in :class:`ThermalResult` for the ``frame`` debug command.
 
+Static warm fixtures (a lamp, a radiator, a VICON camera) pass every single-frame test. Two cues
+separate them from the drone: the drone has a hot core (its motors) on a warm body where a fixture
+is a uniform plate (the ``core`` term of the score), and a fixture is hot in the same place frame
+after frame. :class:`StaticHeatModel` keeps, per coarse cell, how persistently it has been above
+the threshold over the last seconds; the caller feeds it once per frame and passes it to
+:func:`detect_thermal`, which rejects blobs lying mostly on persistently hot cells.
+
 Pixel coordinates: origin at the top-left corner, boxes ``[x1, y1, x2, y2]`` px with ``x2``/``y2``
 exclusive (a one-pixel blob at column 3 spans ``x1 = 3, x2 = 4``).
 """
@@ -30,6 +37,7 @@ REJECT_TEXT_STROKE = "thin_strokes"
 REJECT_TEXT_ROW = "text_row"
 REJECT_EXCLUDED = "excluded_zone"
 REJECT_FG_FRACTION = "foreground_fraction"
+REJECT_STATIC = "static_heat"
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,6 +73,11 @@ class ThermalParams:
         the same text line is part of an overlay.
     :param exclude_xyxy_px: fixed zones (e.g. a known overlay) whose blobs are never accepted;
         ``()`` = none. Each entry ``(x1, y1, x2, y2)`` px.
+    :param core_weight: weight of the hot-core term in the score: ``score = base * (1 - w + w *
+        core)``, ``core = (max - median) / (max - ring median)`` inside the blob, in [0, 1] (0 for a
+        uniform warm plate, near 1 for motors on a cooler body).
+    :param max_static_fraction: with a :class:`StaticHeatModel`, a blob whose sampled pixels are
+        more than this fraction on static cells is rejected (``REJECT_STATIC``).
     """
 
     closing_px: int = 5
@@ -86,8 +99,13 @@ class ThermalParams:
     stroke_min_area_px: int = 60
     text_row_min: int = 1
     exclude_xyxy_px: tuple[tuple[int, int, int, int], ...] = ()
+    core_weight: float = 0.4
+    max_static_fraction: float = 0.5
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.core_weight <= 1.0 or not 0.0 <= self.max_static_fraction <= 1.0:
+            raise ValueError(f"expected core_weight and max_static_fraction in [0, 1], found "
+                             f"{self.core_weight}, {self.max_static_fraction}")
         if self.closing_px < 0 or self.min_area_px < 1 or self.max_area_px < self.min_area_px:
             raise ValueError(f"expected closing_px >= 0 and 1 <= min_area_px <= max_area_px, found "
                              f"{self.closing_px}, {self.min_area_px}, {self.max_area_px}")
@@ -101,8 +119,11 @@ class BlobCandidate:
     :param contrast: 90th-percentile grey inside minus ring median (grey levels).
     :param stroke_px: distance-transform maximum of the raw mask inside the blob (px).
     :param row_neighbours: similar blobs beside it on one line (text test).
-    :param score: detection confidence in [0, 1] (contrast and size based); 0 when rejected.
+    :param score: detection confidence in [0, 1] (contrast, size and hot core); 0 when rejected.
     :param reasons: rejection reasons (``REJECT_*``); empty when accepted.
+    :param core: hot-core measure in [0, 1] (see ``ThermalParams.core_weight``); nan when skipped.
+    :param static_fraction: fraction of the blob's sampled pixels on static cells of the
+        :class:`StaticHeatModel` (0 without a model; nan when skipped).
     """
 
     box_xyxy_px: np.ndarray
@@ -114,6 +135,8 @@ class BlobCandidate:
     row_neighbours: int
     score: float
     reasons: tuple[str, ...]
+    core: float = float("nan")
+    static_fraction: float = 0.0
 
     @property
     def accepted(self) -> bool:
@@ -209,6 +232,77 @@ def roi_around_box(box_xyxy_px: np.ndarray, image_shape: tuple[int, int], *, sca
     return np.array([x1, y1, x2, y2], np.int64)
 
 
+@dataclass(frozen=True, slots=True)
+class StaticHeatParams:
+    """Tuning of :class:`StaticHeatModel`.
+
+    :param stride_px: cell size: the model samples every ``stride_px``-th row and column (px).
+    :param tau_s: time constant of the running hot-fraction average (s).
+    :param static_level: a cell is static when its running hot fraction is at least this.
+    :param warmup_s: no cell is static before the model has seen this much time (s).
+    """
+
+    stride_px: int = 4
+    tau_s: float = 2.0
+    static_level: float = 0.85
+    warmup_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.stride_px < 1 or not self.tau_s > 0 or not 0.0 < self.static_level <= 1.0 or self.warmup_s < 0:
+            raise ValueError(f"expected stride_px >= 1, tau_s > 0, 0 < static_level <= 1, warmup_s >= 0, found "
+                             f"{self.stride_px}, {self.tau_s}, {self.static_level}, {self.warmup_s}")
+
+
+class StaticHeatModel:
+    """Where the scene is hot frame after frame: a slow running average of ``image > threshold``.
+
+    Per cell (every ``stride_px``-th pixel) it keeps the fraction of recent frames in which the
+    pixel was above the frame's threshold, averaged with time constant ``tau_s`` (the plain mean of
+    the frames seen while fewer than ``tau_s`` worth have been). A static fixture reaches 1; a
+    moving drone covers a cell for a fraction of a second and stays low. Limitation: a drone that
+    hovers on the same pixels for several ``tau_s`` becomes background too.
+
+    Call :meth:`observe` once per frame *after* detecting in it (the detection uses the past).
+    """
+
+    def __init__(self, shape_px: tuple[int, int], *, params: StaticHeatParams = StaticHeatParams()) -> None:
+        """:param shape_px: ``(H, W)`` of the frames that will be observed."""
+        self.params = params
+        self.shape_px = (int(shape_px[0]), int(shape_px[1]))
+        s = params.stride_px
+        self._hot = np.zeros(((self.shape_px[0] + s - 1) // s, (self.shape_px[1] + s - 1) // s), np.float32)
+        self._n = 0
+        self._seen_s = 0.0
+
+    @property
+    def hot_fraction(self) -> np.ndarray:
+        """``(ceil(H / s), ceil(W / s))`` float32 running hot fraction in [0, 1] (a copy)."""
+        return self._hot.copy()
+
+    def observe(self, image_u8: np.ndarray, threshold: int, *, dt_s: float) -> None:
+        """Add one frame: ``image_u8`` ``(H, W)`` uint8, hot where ``> threshold``; ``dt_s`` since the last (s)."""
+        img = np.asarray(image_u8)
+        if img.ndim == 3:
+            img = img[..., 0]
+        if img.shape != self.shape_px:
+            raise ValueError(f"expected a frame of shape {self.shape_px}, found {img.shape}")
+        if dt_s < 0 or not np.isfinite(dt_s):
+            raise ValueError(f"expected dt_s >= 0, found {dt_s}")
+        s = self.params.stride_px
+        hot = (img[::s, ::s] > threshold).astype(np.float32)
+        self._n += 1
+        if self._n > 1:
+            self._seen_s += float(dt_s)
+        a = max(1.0 / self._n, 1.0 - float(np.exp(-float(dt_s) / self.params.tau_s)))
+        self._hot += np.float32(a) * (hot - self._hot)
+
+    def static_cells(self) -> np.ndarray | None:
+        """``(ceil(H / s), ceil(W / s))`` bool static cells, or None while warming up."""
+        if self._n == 0 or self._seen_s < self.params.warmup_s:
+            return None
+        return self._hot >= self.params.static_level
+
+
 def _text_row_counts(boxes: np.ndarray) -> np.ndarray:
     """For each box, how many other boxes of similar height sit beside it on the same line."""
     n = len(boxes)
@@ -235,14 +329,17 @@ def _text_row_counts(boxes: np.ndarray) -> np.ndarray:
 
 
 def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParams(),
-                   roi_xyxy: np.ndarray | None = None) -> ThermalResult:
+                   roi_xyxy: np.ndarray | None = None, static: StaticHeatModel | None = None) -> ThermalResult:
     """Detect the drone in one thermal frame.
 
     :param image_u8: ``(H, W)`` uint8 grey frame (a 3-channel grey frame is accepted and its first
         channel used).
     :param params: tuning; see :class:`ThermalParams`.
     :param roi_xyxy: ``(4,)`` ``[x1, y1, x2, y2]`` px search window (e.g. from the track), or None
-        for the full frame. Threshold and statistics are computed inside the window only.
+        for the full frame. Blob statistics are computed inside the window only (the threshold
+        always comes from the whole frame).
+    :param static: the recording's :class:`StaticHeatModel` (fed with the previous frames), or
+        None: then no blob is rejected as static heat.
     :returns: a :class:`ThermalResult`; ``box_xyxy_px`` is None when no blob passes the checks.
     """
     img = np.asarray(image_u8)
@@ -251,6 +348,8 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
     if img.ndim != 2 or img.dtype != np.uint8:
         raise ValueError(f"expected a (H, W) uint8 image, found shape {img.shape} dtype {img.dtype}")
     H, W = img.shape
+    if static is not None and static.shape_px != (H, W):
+        raise ValueError(f"expected a static model of shape {(H, W)}, found {static.shape_px}")
     if roi_xyxy is None:
         roi = np.array([0, 0, W, H], np.int64)
     else:
@@ -280,8 +379,7 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
         fg_fraction = float(hist[thr + 1:].sum()) / hsrc.size
     raw = (sub > thr).view(np.uint8)
     if params.closing_px > 1:
-        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (params.closing_px, params.closing_px))
-        mask = cv2.morphologyEx(raw, cv2.MORPH_CLOSE, k)
+        mask = _close_occupied(raw, params.closing_px)
     else:
         mask = raw
     empty4 = np.zeros((0, 4), np.float64)
@@ -295,10 +393,26 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
     if fg_fraction > params.max_fg_fraction:
         return result((), empty4, np.zeros(0), REJECT_FG_FRACTION)
 
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    st = stats[1:]
-    keep = np.flatnonzero(st[:, cv2.CC_STAT_AREA] >= 2)
-    st = st[keep]
+    cells = static.static_cells() if static is not None else None
+    sc = static.params.stride_px if static is not None else 1
+    # Components only where the mask has pixels: horizontal bands of occupied rows, each cropped
+    # to its occupied columns (a component never crosses an empty row). Same components, same
+    # order as one call on the whole mask, at a fraction of the cost on a sparse mask.
+    pieces = _occupied_pieces(mask)
+    comp_stats: list[np.ndarray] = []
+    comp_ref: list[tuple[np.ndarray, int, int, int]] = []  # (labels, y0, x0, label) per component
+    for y0, y1, x0, x1 in pieces:
+        _, lab_img, st_p, _ = cv2.connectedComponentsWithStats(mask[y0:y1, x0:x1], connectivity=8)
+        st_p = st_p[1:]
+        keep_p = np.flatnonzero(st_p[:, cv2.CC_STAT_AREA] >= 2)
+        if not len(keep_p):
+            continue
+        sel = st_p[keep_p].copy()
+        sel[:, 0] += x0
+        sel[:, 1] += y0
+        comp_stats.append(sel)
+        comp_ref.extend((lab_img, y0, x0, int(k) + 1) for k in keep_p)
+    st = np.concatenate(comp_stats) if comp_stats else np.zeros((0, 5), np.int32)
     boxes_local = np.stack([st[:, 0], st[:, 1], st[:, 0] + st[:, 2], st[:, 1] + st[:, 3]], 1).astype(np.float64)
     rows = _text_row_counts(boxes_local)
     sh, sw = sub.shape
@@ -306,7 +420,8 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
     cands: list[BlobCandidate] = []
     acc_boxes: list[np.ndarray] = []
     acc_scores: list[float] = []
-    for i, lab in enumerate(keep + 1):
+    nan = float("nan")
+    for i, (lab_img, py0, px0, lab) in enumerate(comp_ref):
         x, y, w, h, area = (int(v) for v in st[i])
         box = boxes_local[i] + np.array([ox, oy, ox, oy], np.float64)
         fill = area / float(w * h)
@@ -317,7 +432,7 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
         if area > max_area:
             reasons.append(REJECT_AREA_LARGE)
         if reasons:  # cheap rejections: skip the pixel statistics
-            cands.append(BlobCandidate(box, area, fill, aspect, float("nan"), float("nan"), int(rows[i]), 0.0, tuple(reasons)))
+            cands.append(BlobCandidate(box, area, fill, aspect, nan, nan, int(rows[i]), 0.0, tuple(reasons), nan, nan))
             continue
         if fill < params.min_fill:
             reasons.append(REJECT_FILL)
@@ -332,7 +447,7 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
                 reasons.append(REJECT_EXCLUDED)
                 break
         # Pixel statistics on the blob's box and a ring around it.
-        blob = labels[y:y + h, x:x + w] == lab
+        blob = lab_img[y - py0:y - py0 + h, x - px0:x - px0 + w] == lab
         patch = sub[y:y + h, x:x + w]
         inside = patch[blob]
         peak = float(np.percentile(inside, 90))
@@ -342,20 +457,81 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
         ring_sel = np.ones(ring_img.shape, bool)
         ring_sel[y - ry1:y - ry1 + h, x - rx1:x - rx1 + w] = False
         ring = ring_img[ring_sel]
-        contrast = peak - float(np.median(ring)) if ring.size else 0.0
+        ring_med = float(np.median(ring)) if ring.size else peak
+        contrast = peak - ring_med
         if contrast < params.min_contrast:
             reasons.append(REJECT_CONTRAST)
+        top = float(inside.max())
+        core = float(np.clip((top - float(np.median(inside))) / max(top - ring_med, 1.0), 0.0, 1.0))
+        static_fraction = 0.0
+        if cells is not None:
+            gx, gy = x + ox, y + oy
+            jx0, iy0 = -(-gx // sc), -(-gy // sc)
+            sb = blob[iy0 * sc - gy::sc, jx0 * sc - gx::sc]
+            n_s = int(sb.sum())
+            if n_s:
+                cs = cells[iy0:iy0 + sb.shape[0], jx0:jx0 + sb.shape[1]]
+                static_fraction = float((cs & sb).sum()) / n_s
+            if static_fraction > params.max_static_fraction:
+                reasons.append(REJECT_STATIC)
         raw_blob = np.pad((raw[y:y + h, x:x + w] > 0) & blob, 1).view(np.uint8)
         stroke = float(cv2.distanceTransform(raw_blob, cv2.DIST_L2, 3).max())
         if area >= params.stroke_min_area_px and stroke <= params.stroke_max_px:
             reasons.append(REJECT_TEXT_STROKE)
         score = 0.0
         if not reasons:
-            score = float(np.clip(contrast / 100.0, 0.0, 1.0) * (0.5 + 0.5 * min(area / 60.0, 1.0)))
+            base = float(np.clip(contrast / 100.0, 0.0, 1.0) * (0.5 + 0.5 * min(area / 60.0, 1.0)))
+            score = base * (1.0 - params.core_weight + params.core_weight * core)
             acc_boxes.append(box)
             acc_scores.append(score)
-        cands.append(BlobCandidate(box, area, fill, aspect, contrast, stroke, int(rows[i]), score, tuple(reasons)))
+        cands.append(BlobCandidate(box, area, fill, aspect, contrast, stroke, int(rows[i]), score, tuple(reasons),
+                                   core, static_fraction))
     if not acc_boxes:
         return result(tuple(cands), empty4, np.zeros(0), None)
     order = np.argsort(-np.asarray(acc_scores), kind="stable")
     return result(tuple(cands), np.asarray(acc_boxes)[order], np.asarray(acc_scores)[order], None)
+
+
+def _close_occupied(raw: np.ndarray, size_px: int, *, max_pieces: int = 16) -> np.ndarray:
+    """Elliptical closing of ``raw`` computed only around its occupied rows and columns.
+
+    Equal to ``cv2.morphologyEx(raw, MORPH_CLOSE, ellipse(size_px))`` on the whole mask: the
+    closing is non-zero only within ``r = size_px // 2`` of a raw pixel and depends on raw pixels
+    within ``2 r``, so bands of occupied rows closer than ``4 r + 2`` are merged and each is closed
+    in a crop with a ``2 r`` margin.
+    """
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size_px, size_px))
+    r = size_px // 2
+    H, W = raw.shape
+    pieces = _occupied_pieces(raw, max_pieces=max_pieces, merge_gap=4 * r + 2)
+    if len(pieces) == 1 and pieces[0] == (0, H, 0, W):
+        return cv2.morphologyEx(raw, cv2.MORPH_CLOSE, k)
+    out = np.zeros_like(raw)
+    m = 2 * r
+    for y0, y1, x0, x1 in pieces:
+        y0, y1, x0, x1 = max(y0 - m, 0), min(y1 + m, H), max(x0 - m, 0), min(x1 + m, W)
+        out[y0:y1, x0:x1] = cv2.morphologyEx(raw[y0:y1, x0:x1], cv2.MORPH_CLOSE, k)
+    return out
+
+
+def _occupied_pieces(mask: np.ndarray, *, max_pieces: int = 16, merge_gap: int = 1) -> list[tuple[int, int, int, int]]:
+    """``(y0, y1, x0, x1)`` crops covering every non-zero pixel of ``mask``, in raster order.
+
+    Each crop is a maximal run of rows holding non-zero pixels, cut to its occupied columns: no
+    8-connected component crosses a crop's edge. More than ``max_pieces`` runs (a noisy mask):
+    one crop, the whole mask. Runs separated by fewer than ``merge_gap`` empty rows are merged.
+    """
+    occ = cv2.reduce(mask, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(-1)  # REDUCE_MAX is 100x slower
+    ys = np.flatnonzero(occ)
+    if not len(ys):
+        return []
+    cut = np.flatnonzero(np.diff(ys) > merge_gap)
+    starts = np.concatenate([ys[:1], ys[cut + 1]])
+    ends = np.concatenate([ys[cut], ys[-1:]]) + 1
+    if len(starts) > max_pieces:
+        return [(0, mask.shape[0], 0, mask.shape[1])]
+    out = []
+    for y0, y1 in zip(starts.tolist(), ends.tolist()):
+        xs = np.flatnonzero(cv2.reduce(mask[y0:y1], 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(-1))
+        out.append((y0, y1, int(xs[0]), int(xs[-1]) + 1))
+    return out

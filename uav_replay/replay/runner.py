@@ -27,9 +27,11 @@ from uav_replay.pipeline.lidar import LidarBackground, LidarParams, LidarResult,
 from uav_replay.pipeline.localize import (DroneSize, FusionFilter, FusionMeasurement, FusionParams, LocalizeParams,
                                           PaperCalibration, localize_geometric, localize_paper)
 from uav_replay.pipeline.modality import ModalityDecision, ModalityParams, ModalitySwitch
-from uav_replay.pipeline.thermal import ThermalParams, ThermalResult, detect_thermal, roi_around_box
+from uav_replay.pipeline.thermal import (StaticHeatModel, StaticHeatParams, ThermalParams, ThermalResult, detect_thermal,
+                                         roi_around_box)
 from uav_replay.pipeline.track import BoxTracker, TrackerInput, TrackerOutput, TrackerParams
 from uav_replay.replay.clock import ClockModel, TimeMode, estimate_clock
+from uav_replay.replay.prefetch import prefetch
 from uav_replay.replay.report import ReportData, Series
 from uav_replay.replay.sync import Bundle, iter_bundles
 from uav_replay.schemas.contract import FRAME_FLIR, FRAME_HOKUYO, FRAME_IPHONE, Role
@@ -50,6 +52,7 @@ class RunParams:
     :param weights: RGB detector weights file; None = the shipped weights.
     :param drone: the drone's size, used for range from box size (m).
     :param passthrough: replay and log without perception (a quick look at a recording).
+    :param workers: threads decoding camera frames ahead of the pipeline (0 = decode inline).
     """
 
     start_s: float | None = None
@@ -61,8 +64,10 @@ class RunParams:
     time_mode: TimeMode = TimeMode.CORRECTED
     slop_ms: float = 12.5
     passthrough: bool = False
+    workers: int = 1
     drone: DroneSize = DroneSize(width_m=0.35, height_m=0.2)
     thermal: ThermalParams = ThermalParams()
+    thermal_static: StaticHeatParams | None = StaticHeatParams()  # None: no static-heat rejection
     tracker_rgb: TrackerParams = TrackerParams(birth_hits=1, max_misses=6)
     tracker_thermal: TrackerParams = TrackerParams(birth_hits=2, max_misses=5)
     lidar: LidarParams = LidarParams()
@@ -175,6 +180,7 @@ class Runner:
         self._fusion_t: int | None = None
         self._lidar: LidarFrame | None = None
         self._decision: ModalityDecision | None = None
+        self.static_heat: StaticHeatModel | None = None  # created at the first thermal frame
         self.t0_ns: int | None = None
         self.sync_stats = None
         self.skipped: list[str] = []
@@ -236,12 +242,21 @@ class Runner:
         stream = iter_bundles(src, clock=self.clock, cameras=self.cameras, slop_ns=int(p.slop_ms * 1e6),
                               start_ns=w0, end_ns=w1, contract=src.contract)
         self.sync_stats = stream.stats
-        for b in stream:
-            if b.index % p.every:
-                continue
-            yield self.step(b)
+        wanted = (b for b in stream if b.index % p.every == 0)
+        for b, image in prefetch(wanted, self._decode, workers=p.workers):
+            yield self.step(b, image=image)
 
-    def step(self, b: Bundle) -> FrameResult:
+    def _decode(self, b: Bundle) -> np.ndarray | None:
+        """The frame as an array (thermal ``(H, W) uint8``, RGB ``(H, W, 3)`` BGR); None in passthrough."""
+        if self.params.passthrough:
+            return None
+        f = b.frame
+        if b.camera == "thermal":
+            return f.to_array() if isinstance(f, RawImageRecord) else f.decode()[..., 0]
+        return f.decode() if isinstance(f, CompressedImageRecord) else f.to_array()
+
+    def step(self, b: Bundle, *, image: np.ndarray | None = None) -> FrameResult:
+        """Process one bundle. ``image``: the frame already decoded (by a prefetch worker), or None."""
         p = self.params
         out = FrameResult(b.camera, b.index, b.t_ns, b)
         self.frames[b.camera] += 1
@@ -260,7 +275,11 @@ class Runner:
         both = self._decision.both_usable if self._decision is not None else True
         out.active = active_modality == b.camera
         out.segments = (("dark" if active_modality == "thermal" else "lit"),)
-        if p.passthrough:
+        if p.passthrough:  # no perception: the scan is still logged as geometry
+            if b.scan is not None and (self._lidar is None or self._lidar.stamp_ns != b.scan.stamp_ns):
+                self._lidar = _raw_scan(b.scan)
+                out.lidar_is_new = True
+            out.lidar = self._lidar
             return out
 
         # Lidar: once per scan (several camera frames share the nearest scan).
@@ -283,13 +302,19 @@ class Runner:
             predicted = tracker.predict_box_xyxy_px(dt_s) if tracker.has_track else None
             if b.camera == "thermal":
                 t0 = time.perf_counter()
-                img = b.frame.to_array() if isinstance(b.frame, RawImageRecord) else b.frame.decode()[..., 0]
+                img = image if image is not None else self._decode(b)
                 self._time("decode", t0, out)
                 t0 = time.perf_counter()
+                if p.thermal_static is not None and (self.static_heat is None
+                                                     or self.static_heat.shape_px != img.shape[:2]):
+                    self.static_heat = StaticHeatModel(img.shape[:2], params=p.thermal_static)
+                static = self.static_heat
                 roi = roi_around_box(predicted, img.shape[:2]) if predicted is not None else None
-                th = detect_thermal(img, params=p.thermal, roi_xyxy=roi)
+                th = detect_thermal(img, params=p.thermal, roi_xyxy=roi, static=static)
                 if roi is not None and th.box_xyxy_px is None:  # lost in the window: search everything
-                    th = detect_thermal(img, params=p.thermal)
+                    th = detect_thermal(img, params=p.thermal, static=static)
+                if static is not None:  # after detecting: the model describes the past frames
+                    static.observe(img, th.threshold, dt_s=dt_s)
                 self._time("detect_thermal", t0, out)
                 out.thermal = th
                 out.candidates_xyxy_px = np.array([c.box_xyxy_px for c in th.candidates], float).reshape(-1, 4)
@@ -297,7 +322,7 @@ class Runner:
                 boxes, scores = th.boxes_xyxy_px, th.scores
             else:
                 t0 = time.perf_counter()
-                img = b.frame.decode() if isinstance(b.frame, CompressedImageRecord) else b.frame.to_array()
+                img = image if image is not None else self._decode(b)
                 self._time("decode", t0, out)
                 t0 = time.perf_counter()
                 det = self.detector()
@@ -460,6 +485,16 @@ class Runner:
             "evaluation": "VICON" if self.has_vicon else "skipped: the recording has no VICON stream",
             "axes_note": "X, Y, Z are world (VICON) axes; position_detail has camera axes (lateral, vertical, depth).",
         }
+
+
+def _raw_scan(scan) -> LidarFrame:
+    """A scan as points only (passthrough): every valid return, no clusters."""
+    r = np.asarray(scan.ranges_m, np.float64)
+    ang = scan.angles_rad
+    ok = np.isfinite(r)
+    pts = np.stack([r * np.cos(ang), r * np.sin(ang), np.zeros_like(r)], axis=1)[ok]
+    empty = LidarResult((), np.zeros(len(r), bool), ok, 0, False)
+    return LidarFrame(scan.stamp_ns, pts, np.full(len(pts), -1), empty, np.zeros((0, 3)))
 
 
 def _axes(d: dict[str, Any], key: str) -> dict[str, float | None]:

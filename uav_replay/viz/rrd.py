@@ -51,6 +51,10 @@ def log_static_styling(rec: rr.RecordingStream) -> None:
         rr.ClassDescription(info=rr.AnnotationInfo(id=paths.CLASS_TRUTH, label="truth", color=COLOURS[3])),
     ])
     rec.log(paths.RIG, ctx, static=True)
+    # The thermal mask: background transparent, foreground red.
+    rec.log(paths.mask_path(), rr.AnnotationContext([
+        rr.AnnotationInfo(id=0, label="background", color=(0, 0, 0, 0)),
+        rr.AnnotationInfo(id=1, label="foreground", color=(255, 40, 40, 255))]), static=True)
     for source in ("rgb", "thermal", "fused"):
         for axis in "xyz":
             rec.log(paths.error_path(source, axis), rr.SeriesLines(colors=SOURCE_COLOURS[source],
