@@ -50,7 +50,7 @@ class RunParams:
     :param every: process every N-th frame of each camera (others are skipped entirely).
     :param method: localization reported as the headline: ``"geometric"`` or ``"paper"``.
     :param weights: RGB detector weights file; None = the shipped weights.
-    :param drone: the drone's size, used for range from box size (m).
+    :param drone: / :param drone_thermal: the drone's apparent size in RGB / thermal, for range from box size (m).
     :param passthrough: replay and log without perception (a quick look at a recording).
     :param workers: threads decoding camera frames ahead of the pipeline (0 = decode inline).
     """
@@ -65,7 +65,11 @@ class RunParams:
     slop_ms: float = 12.5
     passthrough: bool = False
     workers: int = 1
-    drone: DroneSize = DroneSize(width_m=0.35, height_m=0.2)
+    # DJI Phantom 4 Pro: 350 mm motor diagonal + 9.4" (239 mm) rotors -> 0.49 m wide side-on, 0.19 m tall.
+    drone: DroneSize = DroneSize(width_m=0.49, height_m=0.19)
+    # What the thermal camera sees is the hot part: the motors (248 mm apart side-on, ~40 mm each)
+    # and the body; the rotors and landing gear sit near ambient and fall below the threshold.
+    drone_thermal: DroneSize = DroneSize(width_m=0.30, height_m=0.12)
     thermal: ThermalParams = ThermalParams()
     thermal_static: StaticHeatParams | None = StaticHeatParams()  # None: no static-heat rejection
     tracker_rgb: TrackerParams = TrackerParams(birth_hits=1, max_misses=6)
@@ -295,8 +299,9 @@ class Runner:
 
         # Detection runs for thermal always, for RGB when light allows (or both usable).
         run_detector = b.camera == "thermal" or out.active or both
-        dt_s = (b.t_ns - self._last_t[b.camera]) / 1e9 if b.camera in self._last_t else 0.0
-        self._last_t[b.camera] = b.t_ns
+        # A frame delivered out of order (a reordered message) steps back in time: treat it as dt 0.
+        dt_s = max((b.t_ns - self._last_t[b.camera]) / 1e9, 0.0) if b.camera in self._last_t else 0.0
+        self._last_t[b.camera] = max(b.t_ns, self._last_t.get(b.camera, b.t_ns))
         tracker = self.trackers[b.camera]
         if run_detector:
             predicted = tracker.predict_box_xyxy_px(dt_s) if tracker.has_track else None
@@ -408,7 +413,8 @@ class Runner:
             if np.isfinite(miss[k]) and miss[k] <= p.localize.max_ray_miss_m:
                 lidar_pt = out.lidar.centres_world_m[k]
                 cluster = out.lidar.result.clusters[k]
-        est = localize_geometric(box, K=calib.K, T_world_cam=T_world_cam, drone=p.drone,
+        drone = p.drone_thermal if out.camera == "thermal" else p.drone
+        est = localize_geometric(box, K=calib.K, T_world_cam=T_world_cam, drone=drone,
                                  lidar_point_world_m=lidar_pt, T_world_lidar=T_world_lidar, params=p.localize)
         out.estimate = est
         # The paper's method: calibrate at the first in-plane sighting, then scale by box width.
