@@ -264,7 +264,7 @@ def test_deterministic_bytes_and_seed_matters(tmp_path):
     sc = load_scenario("default")
     a, b, c = tmp_path / "a.mcap", tmp_path / "b.mcap", tmp_path / "c.mcap"
     simulate_to_file(a, sc, seed=5, duration_s=0.5)
-    simulate_to_file(b, sc, seed=5, duration_s=0.5)
+    simulate_to_file(b, sc, seed=5, duration_s=0.5, workers=1)   # same bytes whatever the threads
     simulate_to_file(c, sc, seed=6, duration_s=0.5)
     h = lambda p: hashlib.sha256(p.read_bytes()).hexdigest()
     assert h(a) == h(b) and h(a) != h(c)
@@ -351,3 +351,9 @@ def test_interrupt_leaves_no_file(tmp_path):
     with pytest.raises(OutputExistsError):
         out.write_bytes(b"")
         simulate_to_file(out, load_scenario("default"), duration_s=0.1)
+
+
+def test_missing_config_exit_2(tmp_path, capsys):
+    assert main(["simulate", "-o", str(tmp_path / "x.mcap"), "--config", str(tmp_path / "none.toml"),
+                 "--no-progress"]) == 2
+    assert "cannot read config" in capsys.readouterr().err

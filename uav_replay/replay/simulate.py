@@ -100,14 +100,15 @@ def load_trajectory(path: str | os.PathLike) -> Trajectory:
 
 def simulate_to_file(path: str | os.PathLike, scenario: Scenario, *, seed: int = 0, duration_s: float | None = None,
                      trajectory: Trajectory | None = None, force: bool = False,
-                     progress: Callable[[float], None] | None = None) -> SimulateResult:
+                     progress: Callable[[float], None] | None = None, workers: int = 2) -> SimulateResult:
     """Simulate and write one recording.
 
+    :param workers: image render threads (the bytes written do not depend on it).
     :param progress: called with seconds of recording done (by log time) after each message.
     :raises OutputExistsError: ``path`` exists and not ``force``.
     """
     start = time.perf_counter()
-    run = simulate_messages(scenario, seed=seed, duration_s=duration_s, trajectory=trajectory)
+    run = simulate_messages(scenario, seed=seed, duration_s=duration_s, trajectory=trajectory, workers=workers)
     writer = RecordingWriter(path, force=force)
     try:
         t0 = run.t0_ns

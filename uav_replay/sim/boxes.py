@@ -29,6 +29,11 @@ def truth_box(mesh: Mesh, parts: tuple[Part, ...], K: np.ndarray, size_px: tuple
     bx0, by0, bx1, by1 = max(x0, 0.0), max(y0, 0.0), min(x1, float(w)), min(y1, float(h))
     if bx1 <= bx0 or by1 <= by0:
         return TruthBox(0.0, 0.0, 0.0, 0.0, False, 1.0)
+    depth = float(np.mean(p.z_m))
+    if x0 >= 0 and y0 >= 0 and x1 <= w and y1 <= h:
+        region = background_depth_m[int(y0):int(np.ceil(y1)) + 1, int(x0):int(np.ceil(x1)) + 1]
+        if region.size and float(region.min()) > depth:   # nothing in front of it: no occlusion
+            return TruthBox(float(bx0), float(by0), float(bx1), float(by1), True, 0.0)
     scale = min(1.0, MAX_SILHOUETTE_PX / max(x1 - x0, y1 - y0, 1e-6))
     rx0, ry0 = int(np.floor(x0 * scale)) - 1, int(np.floor(y0 * scale)) - 1
     rw, rh = int(np.ceil(x1 * scale)) + 2 - rx0, int(np.ceil(y1 * scale)) + 2 - ry0
@@ -43,6 +48,6 @@ def truth_box(mesh: Mesh, parts: tuple[Part, ...], K: np.ndarray, size_px: tuple
     v = ((ys + ry0 + 0.5) / scale).astype(np.int64)
     inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
     seen = np.zeros(total, bool)
-    seen[inside] = float(np.mean(p.z_m)) < background_depth_m[v[inside], u[inside]]
+    seen[inside] = depth < background_depth_m[v[inside], u[inside]]
     occlusion = 1.0 - seen.sum() / total
     return TruthBox(float(bx0), float(by0), float(bx1), float(by1), bool(seen.any()), float(occlusion))

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import heapq
 from collections import deque
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any, Callable, Iterator, NamedTuple
@@ -213,7 +213,7 @@ class SimRun:
         # the bytes are the same as with one thread.
         pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="sim-render")
         ahead: deque[tuple[int, int, int]] = deque()
-        jobs: dict[tuple[int, int], Future] = {}
+        jobs: dict[tuple[int, int], list] = {}   # (stream id, frame index) -> [future, deliveries left]
         try:
             for item in merged:
                 ahead.append(item)
@@ -223,7 +223,7 @@ class SimRun:
             while ahead:
                 yield self._emit(ahead.popleft(), by_sid, jobs)
         finally:
-            for f in jobs.values():
+            for f, _ in jobs.values():
                 f.cancel()
             pool.shutdown(wait=True, cancel_futures=True)
 
@@ -231,18 +231,21 @@ class SimRun:
         if role not in (Role.RGB_IMAGE, Role.THERMAL_IMAGE):
             return
         key = (STREAM_IDS[role], int(self._plans[role].index[k]))
-        if key not in jobs:
-            jobs[key] = pool.submit(self._image_job(role, k))
+        if key in jobs:
+            jobs[key][1] += 1   # a duplicate delivery of a frame already being rendered
+        else:
+            jobs[key] = [pool.submit(self._image_job(role, k)), 1]
 
     def _emit(self, item: tuple[int, int, int], by_sid: dict, jobs: dict) -> SimMessage:
         log, sid, k = item
         role = by_sid[sid]
         if role in (Role.RGB_IMAGE, Role.THERMAL_IMAGE):
             key = (sid, int(self._plans[role].index[k]))
-            rec = jobs[key].result()
-            # keep the job until the stream has moved past this frame (a duplicate may follow)
-            for old in [j for j in jobs if j[0] == sid and j[1] < key[1]]:
-                del jobs[old]
+            job = jobs[key]
+            rec = job[0].result()
+            job[1] -= 1
+            if job[1] == 0:
+                del jobs[key]
             return SimMessage(role, rec, int(log))
         return SimMessage(role, self._record(role, k), int(log))
 
