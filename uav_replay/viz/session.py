@@ -109,6 +109,7 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
             tmp = outputs.rrd.with_name(outputs.rrd.name + ".partial")
             rrd.save(rec, tmp, review_blueprint())
         logger = ReviewLogger(rec, runner, images=outputs.images)
+        sink = outputs.serve_url is not None or outputs.rrd is not None  # False: perception only (benchmarks)
         t0 = src.start_ns or 0
         logger.log_problems([p.to_json() for p in check.problems], t0)
         duration_s = check.duration_s
@@ -130,7 +131,8 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
                     ahead = (fr.t_ns - t_first) / 1e9 / rate - (time.perf_counter() - wall_first)
                     if ahead > 0:
                         time.sleep(ahead)
-                logger.log_frame(fr)
+                if sink:
+                    logger.log_frame(fr)
                 last_t = fr.t_ns
                 bar.update(round((fr.t_ns - t_first) / 1e9 - bar.n, 3) if fr.t_ns > t_first else 0)
         except KeyboardInterrupt:
