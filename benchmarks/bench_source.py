@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -56,26 +57,36 @@ def make_file(path: Path, size_bytes: int, *, seed: int = 0) -> int:
     return count
 
 
-def time_mcap(path: Path) -> tuple[float, int]:
+def _cpu_s() -> float:
+    """User + system CPU seconds of this process so far (all threads)."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def time_mcap(path: Path) -> tuple[float, int, float]:
+    """(wall s, payload bytes, CPU s) of raw ``mcap`` iteration in log-time order."""
     from mcap.reader import make_reader
 
     n = 0
+    c = _cpu_s()
     t = time.perf_counter()
     with open(path, "rb") as f:
         for _schema, _channel, message in make_reader(f).iter_messages(log_time_order=True):
             n += len(message.data)
-    return time.perf_counter() - t, n
+    return time.perf_counter() - t, n, _cpu_s() - c
 
 
-def time_source(path: Path, *, validate_crcs: bool = True) -> tuple[float, int]:
+def time_source(path: Path, *, validate_crcs: bool = True) -> tuple[float, int, float]:
+    """(wall s, payload bytes, CPU s) of ``Source.iter_raw`` (its prefetch thread included)."""
     from uav_replay.replay.source import open_source
 
     n = 0
+    c = _cpu_s()
     t = time.perf_counter()
     with open_source(path, validate_crcs=validate_crcs) as src:
         for m in src.iter_raw():
             n += len(m.data)
-    return time.perf_counter() - t, n
+    return time.perf_counter() - t, n, _cpu_s() - c
 
 
 _RSS_CHILD = """
@@ -115,13 +126,19 @@ def main(argv: list[str] | None = None) -> int:
         size = path.stat().st_size
         time_mcap(path)  # warm the page cache
         mcap_s, source_s, nocrc_s = [], [], []
+        cpu: dict[str, list[float]] = {"mcap": [], "source": [], "source_no_crc": []}
+        load_during = []
         for _ in range(args.repeat):
-            s, n_ref = time_mcap(path)
+            s, n_ref, c = time_mcap(path)
             mcap_s.append(s)
-            s, n_src = time_source(path)
+            cpu["mcap"].append(c)
+            s, n_src, c = time_source(path)
             source_s.append(s)
-            s, _ = time_source(path, validate_crcs=False)
+            cpu["source"].append(c)
+            s, _, c = time_source(path, validate_crcs=False)
             nocrc_s.append(s)
+            cpu["source_no_crc"].append(c)
+            load_during.append(os.getloadavg()[0])
         if n_src != n_ref:
             raise SystemExit(f"payload bytes differ: source {n_src}, mcap {n_ref}")
         rss_base, rss_peak, n_rss = peak_rss_mb(path)
@@ -137,6 +154,14 @@ def main(argv: list[str] | None = None) -> int:
             "ratio_goal": 1.2,
             "source_no_crc_s": round(min(nocrc_s), 3),
             "ratio_source_no_crc_over_mcap": round(min(nocrc_s) / min(mcap_s), 3),
+            "cpu_s": {k: round(min(v), 3) for k, v in cpu.items()},
+            "cpu_ratio_source_over_mcap": round(min(cpu["source"]) / min(cpu["mcap"]), 3),
+            "note": ("Source reads, decompresses and CRC-checks the next chunk in a background thread (zstd, "
+                     "crc32 and pread release the GIL), so its wall time hides the CRC only when a second core "
+                     "is free; cpu_s counts all threads. CRC validation stays on by default (a flipped byte in "
+                     "an incompressible zstd block is otherwise undetected); open_source(validate_crcs=False) "
+                     "is the fast path."),
+            "loadavg_1min_during_runs": [round(v, 2) for v in load_during],
             "peak_rss_MB": round(rss_peak, 1),
             "rss_after_import_MB": round(rss_base, 1),
             "peak_rss_goal_MB": 200,

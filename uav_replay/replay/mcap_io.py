@@ -30,7 +30,8 @@ from typing import Any, Iterator, NamedTuple
 
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.records import Channel, ChunkIndex, Footer, Metadata, MetadataIndex, Schema, Statistics
+from mcap.records import (Attachment, AttachmentIndex, Channel, ChunkIndex, Footer, Metadata, MetadataIndex, Schema,
+                          Statistics)
 
 MAGIC = b"\x89MCAP0\r\n"
 MAGIC_SIZE = 8
@@ -44,6 +45,73 @@ _REC = struct.Struct("<BQ")
 _MSG = struct.Struct("<HIQQ")
 _CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed_size, crc, compression length
 _U64 = struct.Struct("<Q")
+_DECOMPRESSIONS = ("", "zstd", "lz4")
+# Chunks up to this size (compressed and uncompressed) are read and decompressed into reused
+# buffers; bigger ones get buffers of their own.
+_MAX_REUSED_BYTES = 256 * 1024 * 1024
+
+
+def _trusted_size(compressed_bytes: int) -> int:
+    """The largest declared uncompressed size allocated up front for ``compressed_bytes`` of
+    input; beyond it, output grows with what the data really holds (a corrupt or hostile
+    length field must not allocate gigabytes)."""
+    return max(64 * 1024 * 1024, 1024 * compressed_bytes)
+
+
+def _same(b: bytes) -> bytes:
+    return b
+
+
+class _Buffers:
+    """Reusable read (``src``) and decompress (``dst``) buffers of one fetching thread."""
+
+    __slots__ = ("src", "dst")
+
+    def __init__(self) -> None:
+        self.src = bytearray()
+        self.dst = bytearray()
+
+    def read_src(self, fd: int, n: int, offset: int) -> memoryview:
+        if len(self.src) < n:
+            self.src = bytearray(n)
+        view = memoryview(self.src)[:n]
+        got = 0
+        while got < n:
+            k = os.preadv(fd, [view[got:]], offset + got)
+            if k <= 0:
+                break
+            got += k
+        return view[:got]
+
+
+def _zstd_into(data: memoryview | bytes, usize: int, bufs: _Buffers) -> memoryview:
+    """Decompress one zstd frame into ``bufs.dst``; returns the view of what it produced.
+
+    Declared sizes beyond :func:`_trusted_size` are decompressed in steps, the buffer grown as
+    data really arrives, so a corrupt size never allocates more than the frame holds.
+    """
+    import zstandard
+
+    target = min(usize, _trusted_size(len(data)))
+    if len(bufs.dst) < target:
+        bufs.dst = bytearray(target)
+    reader = zstandard.ZstdDecompressor().stream_reader(data, read_across_frames=False)
+    got = 0
+    with reader:
+        while True:
+            if got == len(bufs.dst):
+                if got >= usize:
+                    if reader.read(1):
+                        raise McapDamage(f"chunk decompresses to more than the {usize} bytes its header says")
+                    break
+                grown = bytearray(min(usize, 2 * got + (1 << 20)))
+                grown[:got] = bufs.dst[:got]
+                bufs.dst = grown
+            k = reader.readinto(memoryview(bufs.dst)[got:usize])
+            if k == 0:
+                break
+            got += k
+    return memoryview(bufs.dst)[:got]
 
 
 class McapDamage(Exception):
@@ -83,6 +151,7 @@ class FileIndex:
     statistics: Statistics | None = None
     metadata_indexes: list[MetadataIndex] = field(default_factory=list)
     metadata: list[Metadata] = field(default_factory=list)  # scanned files: read in passing
+    attachment_offsets: list[tuple[int, int]] = field(default_factory=list)  # (offset, record length)
     has_summary: bool = False
     compression: set[str] = field(default_factory=set)
     warnings: list[str] = field(default_factory=list)
@@ -111,6 +180,19 @@ def _iter_records(buf: bytes | memoryview, pos: int, end: int) -> Iterator[tuple
             return
         yield opcode, body, body + length
         pos = body + length
+
+
+def _add_channel(idx: FileIndex, c: Channel, *, warn: bool = True) -> None:
+    """Record a channel; a second, different definition of the same id wins, with a warning
+    (messages after it are attributed to it, as a streaming reader would)."""
+    old = idx.channels.get(c.id)
+    if warn and old is not None and (old.topic, old.schema_id, old.message_encoding) != (c.topic, c.schema_id,
+                                                                              c.message_encoding):
+        w = (f"channel id {c.id} defined twice: {old.topic!r} then {c.topic!r}; messages on id {c.id} after "
+             f"the second definition are read as {c.topic!r}")
+        if w not in idx.warnings:
+            idx.warnings.append(w)
+    idx.channels[c.id] = c
 
 
 def read_footer(f: Any, size: int) -> Footer | None:
@@ -149,6 +231,7 @@ def index_file(f: Any, size: int) -> FileIndex:
             idx.channels.clear()
             idx.statistics = None
             idx.metadata_indexes.clear()
+            idx.attachment_offsets.clear()
             idx.has_summary = False
             chunk_indexes = []
     if idx.has_summary and chunk_indexes:
@@ -159,6 +242,7 @@ def index_file(f: Any, size: int) -> FileIndex:
             idx.compression.add(ci.compression or "none")
         _read_header(f, idx)
         return idx
+    idx.channels.clear()  # the scan meets every definition in file order
     _scan(f, size, footer, idx)
     return idx
 
@@ -192,14 +276,16 @@ def _read_summary(f: Any, size: int, footer: Footer, idx: FileIndex) -> list[Chu
             s = _parse(Schema, body)
             idx.schemas[s.id] = s
         elif opcode == Opcode.CHANNEL:
-            c = _parse(Channel, body)
-            idx.channels[c.id] = c
+            _add_channel(idx, _parse(Channel, body), warn=False)  # the data section says it first
         elif opcode == Opcode.CHUNK_INDEX:
             chunk_indexes.append(_parse(ChunkIndex, body))
         elif opcode == Opcode.STATISTICS:
             idx.statistics = _parse(Statistics, body)
         elif opcode == Opcode.METADATA_INDEX:
             idx.metadata_indexes.append(_parse(MetadataIndex, body))
+        elif opcode == Opcode.ATTACHMENT_INDEX:
+            ai = _parse(AttachmentIndex, body)
+            idx.attachment_offsets.append((ai.offset, ai.length))
     for ci in chunk_indexes:
         if ci.chunk_start_offset + ci.chunk_length > size:
             raise McapDamage(f"chunk index points past the end of the file ({ci.chunk_start_offset})")
@@ -271,18 +357,25 @@ def _scan(f: Any, size: int, footer: Footer | None, idx: FileIndex) -> None:
         elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.METADATA, Opcode.HEADER):
             data = head[RECORD_HEADER_SIZE:] if length <= 64 else head[RECORD_HEADER_SIZE:] + f.read(length - 64)
             data = data[:length]
-            if opcode == Opcode.SCHEMA:
-                s = _parse(Schema, data)
-                idx.schemas[s.id] = s
-            elif opcode == Opcode.CHANNEL:
-                c = _parse(Channel, data)
-                idx.channels[c.id] = c
-            elif opcode == Opcode.METADATA:
-                idx.metadata.append(_parse(Metadata, data))
-            else:
-                rs = ReadDataStream(io.BytesIO(data))
-                idx.header_profile = rs.read_prefixed_string()
-                idx.header_library = rs.read_prefixed_string()
+            try:
+                if opcode == Opcode.SCHEMA:
+                    s = _parse(Schema, data)
+                    idx.schemas[s.id] = s
+                elif opcode == Opcode.CHANNEL:
+                    _add_channel(idx, _parse(Channel, data))
+                elif opcode == Opcode.METADATA:
+                    idx.metadata.append(_parse(Metadata, data))
+                else:
+                    rs = ReadDataStream(io.BytesIO(data))
+                    idx.header_profile = rs.read_prefixed_string()
+                    idx.header_library = rs.read_prefixed_string()
+            except Exception as e:  # noqa: BLE001 - a damaged record is skipped, the scan goes on
+                idx.recovered = True
+                idx.bytes_dropped += RECORD_HEADER_SIZE + length
+                idx.warnings.append(f"unreadable {Opcode(opcode).name.lower()} record at byte {pos} "
+                                    f"({type(e).__name__}: {e}); skipped")
+        elif opcode == Opcode.ATTACHMENT:
+            idx.attachment_offsets.append((pos, RECORD_HEADER_SIZE + length))
         elif opcode in (Opcode.DATA_END, Opcode.FOOTER):
             close_run(pos)
             clean = True
@@ -341,9 +434,15 @@ class McapFile:
         self.file_index = file_index
         self.validate_crcs = validate_crcs
         self._f = open(self.path, "rb")
+        self._fd = self._f.fileno()
         try:
             self.size = os.fstat(self._f.fileno()).st_size
-            self.index = index_file(self._f, self.size)
+            try:
+                self.index = index_file(self._f, self.size)
+            except (McapDamage, OSError):
+                raise
+            except Exception as e:  # noqa: BLE001 - whatever else a hostile file provokes
+                raise McapDamage(f"unreadable structure ({type(e).__name__}: {e})") from None
         except BaseException:
             self._f.close()
             raise
@@ -382,11 +481,33 @@ class McapFile:
             return list(self.index.metadata)
         out = []
         for mi in self.index.metadata_indexes:
-            self._f.seek(mi.offset)
-            buf = self._f.read(mi.length)
-            opcode, length = _REC.unpack_from(buf, 0)
-            if opcode == Opcode.METADATA:
-                out.append(_parse(Metadata, buf[RECORD_HEADER_SIZE:RECORD_HEADER_SIZE + length]))
+            buf = self._read_at(mi.offset, min(mi.length, max(0, self.size - mi.offset)))
+            try:
+                opcode, length = _REC.unpack_from(buf, 0)
+                if opcode == Opcode.METADATA and RECORD_HEADER_SIZE + length <= len(buf):
+                    out.append(_parse(Metadata, buf[RECORD_HEADER_SIZE:RECORD_HEADER_SIZE + length]))
+                else:
+                    raise McapDamage(f"expected a metadata record of {mi.length} bytes")
+            except Exception as e:  # noqa: BLE001 - a damaged metadata record must not stop a read
+                w = (f"{os.path.basename(self.path)}: metadata {mi.name!r} at byte {mi.offset} unreadable "
+                     f"({type(e).__name__}: {e}); skipped")
+                if w not in self.index.warnings:
+                    self.index.warnings.append(w)
+        return out
+
+    def attachments(self) -> list[Attachment]:
+        """Every readable Attachment record (a damaged one is skipped with a warning)."""
+        out = []
+        for offset, length in self.index.attachment_offsets:
+            buf = self._read_at(offset, length)
+            try:
+                opcode, n = _REC.unpack_from(buf, 0)
+                if opcode != Opcode.ATTACHMENT or RECORD_HEADER_SIZE + n > len(buf):
+                    raise McapDamage(f"expected an attachment record of {length} bytes")
+                out.append(_parse(Attachment, buf[RECORD_HEADER_SIZE:RECORD_HEADER_SIZE + n]))
+            except Exception as e:  # noqa: BLE001 - a damaged attachment must not stop a read
+                self.index.warnings.append(f"{os.path.basename(self.path)}: attachment at byte {offset} "
+                                           f"unreadable ({type(e).__name__}: {e}); skipped")
         return out
 
     # -- blocks -----------------------------------------------------------------------------
@@ -400,60 +521,99 @@ class McapFile:
             f"{os.path.basename(self.path)}: {reason} in the block at byte {block.offset}; "
             f"its {block.end - block.offset} bytes dropped")
 
-    def _chunk_records(self, block: Block) -> bytes:
-        """Read, decompress and check one chunk; returns its uncompressed records."""
-        f = self._f
-        f.seek(block.offset)
-        head = f.read(RECORD_HEADER_SIZE + 64)
+    def _read_at(self, offset: int, n: int) -> bytes:
+        """``n`` bytes at ``offset`` (fewer at the end of the file); no shared seek position, so
+        the prefetch thread and the caller's thread can both read."""
+        return os.pread(self._fd, n, offset)
+
+    def _chunk_records(self, block: Block, bufs: _Buffers | None = None) -> bytes | memoryview:
+        """Read, decompress and check one chunk; returns its uncompressed records.
+
+        Reads only the chunk's header fields and its compressed records; decompression (known
+        size) and the CRC both release the GIL, so this runs well in the prefetch thread.
+
+        :param bufs: reusable buffers to read and decompress into (zstd chunks): the result is
+            then a view of ``bufs.dst``, valid until ``bufs`` is used again. Fresh buffers per
+            chunk cost a page fault per 4 KiB in a thread's malloc arena (2x slower here).
+        """
+        head = self._read_at(block.offset, RECORD_HEADER_SIZE + 64)
+        if len(head) < RECORD_HEADER_SIZE + _CHUNK_HEAD.size:
+            raise McapDamage("chunk header cut short")
         opcode, _length = _REC.unpack_from(head, 0)
         if opcode != Opcode.CHUNK:
             raise McapDamage(f"expected a chunk record, found opcode {opcode:#04x}")
         _, _, usize, crc, clen = _CHUNK_HEAD.unpack_from(head, RECORD_HEADER_SIZE)
         if clen > 32:
-            head += f.read(clen)
+            if clen > block.end - block.offset:
+                raise McapDamage(f"chunk compression name of {clen} bytes in a {block.end - block.offset}-byte chunk")
+            head += self._read_at(block.offset + len(head), clen)
         ch = _read_chunk_head(head, 0)
         if ch is None:
             raise McapDamage("chunk header cut short")
         _, _, compression, p = ch
         (rlen,) = _U64.unpack_from(head, p - 8)
-        f.seek(block.offset + p)
-        data = f.read(min(rlen, block.end - block.offset - p))
+        avail = block.end - block.offset - p
+        if rlen > avail and not block.partial:
+            raise McapDamage(f"chunk records of {rlen} bytes expected, {max(avail, 0)} found")
+        want = max(0, min(rlen, avail))
+        if bufs is not None and compression == "zstd" and not block.partial and want <= _MAX_REUSED_BYTES:
+            data = bufs.read_src(self._fd, want, block.offset + p)
+        else:
+            data = self._read_at(block.offset + p, want)
         if not block.partial and len(data) != rlen:
             raise McapDamage(f"chunk records of {rlen} bytes expected, {len(data)} found")
-        if compression == "":
+        if compression not in _DECOMPRESSIONS:
+            raise McapDamage(f"unsupported chunk compression {compression!r}")
+        if compression == "zstd" and not block.partial and bufs is not None and usize <= _MAX_REUSED_BYTES:
+            out = _zstd_into(data, usize, bufs)
+        elif compression == "":
             out = data
         elif compression == "zstd":
             import zstandard
 
-            if block.partial:
+            if block.partial or usize > _trusted_size(len(data)):
+                # Do not allocate what a (possibly corrupt) header declares: grow with the data.
                 out = zstandard.ZstdDecompressor().decompressobj().decompress(data)
             else:
-                out = zstandard.decompress(data, usize)
-        elif compression == "lz4":
+                out = zstandard.ZstdDecompressor().decompress(data, max_output_size=usize)
+        else:
             import lz4.frame
 
             out = lz4.frame.LZ4FrameDecompressor().decompress(data) if block.partial else lz4.frame.decompress(data)
-        else:
-            raise McapDamage(f"unsupported chunk compression {compression!r}")
         if not block.partial:
             if len(out) != usize:
                 raise McapDamage(f"chunk decompressed to {len(out)} bytes, header says {usize}")
-            if self.validate_crcs and crc != 0 and zlib.crc32(out) != crc:
-                raise McapDamage(f"chunk CRC mismatch (expected {crc:#010x}, found {zlib.crc32(out):#010x})")
+            if self.validate_crcs and crc != 0:
+                found = zlib.crc32(out)
+                if found != crc:
+                    raise McapDamage(f"chunk CRC mismatch (expected {crc:#010x}, found {found:#010x})")
         return out
 
+    def _fetch(self, block: Block, bufs: _Buffers | None = None) -> bytes | memoryview | BaseException:
+        """The records buffer of ``block``, or the exception that reading it raised (thread-safe:
+        touches no shared state but ``bufs``, so it can run in the prefetch thread)."""
+        try:
+            if block.is_chunk:
+                return self._chunk_records(block, bufs)
+            return self._read_at(block.offset, block.end - block.offset)
+        except Exception as e:  # noqa: BLE001 - handed to _load, which reports the damage
+            return e
+
     def _load(self, block: Block, topics: frozenset[str] | None, start_ns: int | None, end_ns: int | None,
-              *, collect: bool = True) -> list[_Item]:
-        """Read one block; returns its messages inside the window, in file order."""
+              *, collect: bool = True, fetched: bytes | memoryview | BaseException | None = None) -> list[_Item]:
+        """Read one block; returns its messages inside the window, in file order.
+
+        :param fetched: the block's records as :meth:`_fetch` returned them (prefetched), or
+            None to read them now.
+        """
         items: list[_Item] = []
         if block.offset in self._damaged_blocks and not block.partial:
             return items
         try:
-            if block.is_chunk:
-                buf = self._chunk_records(block)
-            else:
-                self._f.seek(block.offset)
-                buf = self._f.read(block.end - block.offset)
+            buf = self._fetch(block) if fetched is None else fetched
+            if isinstance(buf, BaseException):
+                raise buf
+            as_bytes = bytes if isinstance(buf, memoryview) else _same
             end = len(buf)
             last = 0
             fi = self.file_index
@@ -481,13 +641,13 @@ class McapFile:
                     if topics is not None and names[0] not in topics:
                         continue
                     items.append((lt, block.offset, n, RawMessage(
-                        names[0], cid, seq, lt, pt, buf[b0 + MESSAGE_HEADER_SIZE:b1], names[1], names[2], names[3], fi)))
+                        names[0], cid, seq, lt, pt, as_bytes(buf[b0 + MESSAGE_HEADER_SIZE:b1]), names[1], names[2], names[3], fi)))
                 elif opcode == Opcode.SCHEMA:
-                    s = _parse(Schema, buf[b0:b1])
+                    s = _parse(Schema, bytes(buf[b0:b1]))
                     self.index.schemas[s.id] = s
                 elif opcode == Opcode.CHANNEL:
-                    c = _parse(Channel, buf[b0:b1])
-                    self.index.channels[c.id] = c
+                    c = _parse(Channel, bytes(buf[b0:b1]))
+                    _add_channel(self.index, c)
                     self._chan_cache.pop(c.id, None)
             if last != end and not block.partial:
                 raise McapDamage(f"record cut at byte {last} of {end}")
@@ -517,40 +677,96 @@ class McapFile:
         return out
 
     def iter_messages(self, *, topics: frozenset[str] | None = None, start_ns: int | None = None,
-                      end_ns: int | None = None, log_time_order: bool = True) -> Iterator[RawMessage]:
+                      end_ns: int | None = None, log_time_order: bool = True,
+                      prefetch: bool = True) -> Iterator[RawMessage]:
         """Messages with ``start_ns <= log_time < end_ns`` on ``topics`` (None = all).
 
         :param log_time_order: True: ascending log_time, equal times in file order, one block
             loaded at a time unless blocks overlap in time. False: file order.
+        :param prefetch: read, decompress and CRC-check the next block in a background thread
+            while this one is parsed (one block ahead: memory grows by one block's records).
         """
         blocks = self._blocks(topics, start_ns, end_ns)
-        if not log_time_order:
-            for b in blocks:
-                for item in self._load(b, topics, start_ns, end_ns):
-                    yield item[3]
-            return
-        heap: list[tuple] = [(b.start_ns, b.offset, -1, None, b) for b in blocks]
-        heapq.heapify(heap)
-        pop, push = heapq.heappop, heapq.heappush
-        while heap:
-            _, _, _, items, j = pop(heap)
-            if items is None:
-                items = self._load(j, topics, start_ns, end_ns)
-                if not items:
-                    continue
-                items.sort()
-                j = 0
-            n = len(items)
-            while True:
-                yield items[j][3]
-                j += 1
-                if j == n:
-                    break
-                nxt = items[j]
-                if heap and heap[0] < nxt:
-                    push(heap, (nxt[0], nxt[1], nxt[2], items, j))
-                    break
-            items = nxt = None  # free this run's messages before the next block is loaded
+        # Blocks are loaded in (start_ns, offset) order in both modes' heaps; file order otherwise.
+        order = blocks if not log_time_order else sorted(blocks, key=lambda b: (b.start_ns, b.offset))
+        fetcher = _Prefetcher(self, order) if prefetch and len(order) > 1 else None
+        load = self._load
+        try:
+            if not log_time_order:
+                for b in order:
+                    fetched = fetcher.take(b) if fetcher is not None else None
+                    for item in load(b, topics, start_ns, end_ns, fetched=fetched):
+                        yield item[3]
+                return
+            heap: list[tuple] = [(b.start_ns, b.offset, -1, None, b) for b in blocks]
+            heapq.heapify(heap)
+            pop, push = heapq.heappop, heapq.heappush
+            while heap:
+                _, _, _, items, j = pop(heap)
+                if items is None:
+                    fetched = fetcher.take(j) if fetcher is not None else None
+                    items = load(j, topics, start_ns, end_ns, fetched=fetched)
+                    fetched = None
+                    if not items:
+                        continue
+                    items.sort()
+                    j = 0
+                n = len(items)
+                while True:
+                    yield items[j][3]
+                    j += 1
+                    if j == n:
+                        break
+                    nxt = items[j]
+                    if heap and heap[0] < nxt:
+                        push(heap, (nxt[0], nxt[1], nxt[2], items, j))
+                        break
+                items = nxt = None  # free this run's messages before the next block is loaded
+        finally:
+            if fetcher is not None:
+                fetcher.close()
 
     def close(self) -> None:
         self._f.close()
+
+
+class _Prefetcher:
+    """Fetches blocks one ahead, in a given order, on one background thread.
+
+    :meth:`take` returns the fetched buffer (or exception) of the block asked for and starts
+    fetching the block after it; asked for a block out of order, it returns None (the caller
+    reads it itself). At most one fetch is in flight, so at most one block's records wait.
+    """
+
+    def __init__(self, mcap_file: McapFile, order: list[Block]) -> None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        self._file = mcap_file
+        self._order = order
+        self._next = 0  # index in order of the block being fetched
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-prefetch")
+        self._bufs = (_Buffers(), _Buffers())  # fetch i fills bufs[i % 2] while i - 1 is parsed
+        self._future = self._submit(0)
+
+    def _submit(self, i: int):
+        if i >= len(self._order):
+            return None
+        b = self._order[i]
+        if b.offset in self._file._damaged_blocks and not b.partial:
+            return None
+        return self._pool.submit(self._file._fetch, b, self._bufs[i % 2])
+
+    def take(self, block: Block) -> bytes | BaseException | None:
+        i = self._next
+        if i >= len(self._order) or self._order[i] is not block:
+            return None
+        fut = self._future
+        self._next = i + 1
+        self._future = self._submit(i + 1)
+        return fut.result() if fut is not None else None
+
+    def close(self) -> None:
+        if self._future is not None:
+            self._future.cancel()
+            self._future = None
+        self._pool.shutdown(wait=True)

@@ -102,19 +102,44 @@ def bag_files(folder: Path) -> list[Path]:
     return sorted(files, key=key)
 
 
-def _expand(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> list[Path]:
+def _missing_splits(files: list[Path]) -> list[str]:
+    """Names of ``*_N.mcap`` files absent from a bag's numbering (``_0, _2`` lacks ``_1``)."""
+    by_stem: dict[str, set[int]] = {}
+    for f in files:
+        m = _SPLIT_RE.search(f.name)
+        if m:
+            by_stem.setdefault(f.name[:m.start()], set()).add(int(m.group(1)))
+    out = []
+    for stem, nums in by_stem.items():
+        out.extend(f"{stem}_{i}.mcap" for i in range(min(nums), max(nums)) if i not in nums)
+    return out
+
+
+def _expand(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> tuple[list[Path], list[str]]:
+    """The files to open, and warnings about files of a bag folder that are missing (a bag
+    listed in ``metadata.yaml`` or numbered ``*_N.mcap`` is read without them)."""
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
     out: list[Path] = []
+    warnings: list[str] = []
     for p in paths:
         p = Path(p)
         if p.is_dir():
-            out.extend(bag_files(p))
+            files = bag_files(p)
+            present = [f for f in files if f.is_file()]
+            if not present:
+                raise ReplayError(f"expected the bag files of {p} ({', '.join(f.name for f in files)}), found none")
+            warnings.extend(f"bag {p}: file {f.name} is missing; read without it (a gap in the recording)"
+                            for f in files if not f.is_file())
+            warnings.extend(f"bag {p}: file {name} is missing from the numbering; read without it"
+                            for name in _missing_splits(present) if not (p / name).exists()
+                            and not any(f.name == name for f in files))
+            out.extend(present)
         else:
             out.append(p)
     if not out:
         raise ReplayError("expected at least one MCAP file, got an empty list")
-    return out
+    return out, warnings
 
 
 class Source:
@@ -334,7 +359,8 @@ def open_source(paths: str | os.PathLike | Iterable[str | os.PathLike], *, contr
     """
     files: list[McapFile] = []
     try:
-        for i, p in enumerate(_expand(paths)):
+        expanded, missing = _expand(paths)
+        for i, p in enumerate(expanded):
             if not p.is_file():
                 raise ReplayError(f"expected an MCAP file at {p}, found nothing")
             try:
@@ -352,4 +378,8 @@ def open_source(paths: str | os.PathLike | Iterable[str | os.PathLike], *, contr
         for f in files:
             f.close()
         raise
-    return Source(files, contract=contract)
+    src = Source(files, contract=contract)
+    for w in missing:
+        src._own_warnings.append(w)
+        log.warning(w)
+    return src
