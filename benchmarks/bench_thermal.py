@@ -1,7 +1,8 @@
 """Thermal detector throughput (fps) on 640x512 frames: full frame and with a track ROI.
 
 Baseline measured in the same run: Yen thresholding alone (histogram + threshold) on the full
-frame. Writes ``benchmarks/results/thermal.json``. Goal: >= 500 fps.
+frame. Each figure is the best of several passes (the 2 cores are shared; the best pass is the
+least disturbed one). Writes ``benchmarks/results/thermal.json``. Goal: >= 500 fps.
 """
 
 from __future__ import annotations
@@ -33,11 +34,14 @@ def _frames(n: int, rng: np.random.Generator) -> list[np.ndarray]:
 
 
 def _fps(fn, frames, repeat: int) -> float:
-    t0 = time.perf_counter()
+    """Best of ``repeat`` passes over ``frames`` (the machine is shared: the best pass is the least disturbed)."""
+    best = float("inf")
     for _ in range(repeat):
+        t0 = time.perf_counter()
         for f in frames:
             fn(f)
-    return repeat * len(frames) / (time.perf_counter() - t0)
+        best = min(best, time.perf_counter() - t0)
+    return len(frames) / best
 
 
 def main() -> None:
@@ -50,7 +54,7 @@ def main() -> None:
     base = _fps(lambda f: yen_threshold(cv2.calcHist([f], [0], None, [256], [0, 256]).ravel()) and cv2.threshold(f, 128, 1, cv2.THRESH_BINARY), frames, 10)
     full = _fps(lambda f: detect_thermal(f, params=p), frames, 10)
     with_roi = _fps(lambda f: detect_thermal(f, params=p, roi_xyxy=roi), frames, 10)
-    res = {"frame_px": [640, 512], "frames": len(frames) * 10,
+    res = {"frame_px": [640, 512], "frames_per_pass": len(frames), "passes": 10, "timing": "best pass",
            "fps_full_frame": round(full, 1), "fps_track_roi": round(with_roi, 1),
            "fps_baseline_yen_threshold_only": round(base, 1),
            "ratio_full_vs_baseline": round(full / base, 3), "ratio_roi_vs_full": round(with_roi / full, 3),

@@ -185,3 +185,25 @@ def test_static_model_warmup_and_input_checks():
         model.observe(img, 100, 0.1)  # type: ignore[misc]
     with pytest.raises(ValueError):
         th.StaticHeatParams(tau_s=0.0)
+
+
+def test_hysteresis_joins_a_far_drones_motors_through_its_body():
+    # A far drone: two hot motors 20 px apart on a thin, cooler body, and a warm fixture whose
+    # graded levels pull Yen's threshold up to the body's level. Growing from the motors to the
+    # floor (min_threshold 40) recovers the whole drone.
+    rng = np.random.default_rng(10)
+    img = rng.normal(25, 1.0, (512, 640))
+    img[100:140, 500:540] = np.linspace(100, 168, 40)[None, :]  # fixture with a gradient
+    img[200:208, 300:332] = 85.0                                # body, 32 x 8 px
+    img[199:205, 300:306] = rng.uniform(170, 250, (6, 6))       # motors
+    img[199:205, 326:332] = rng.uniform(170, 250, (6, 6))
+    img = np.clip(img, 0, 255).astype(np.uint8)
+    grown = detect_thermal(img)
+    assert grown.threshold >= 85 and grown.grow_threshold == 40
+    drone = [b for b in grown.boxes_xyxy_px if b[0] < 400]
+    assert len(drone) == 1
+    np.testing.assert_allclose(drone[0], (300, 199, 332, 208), atol=1.0)
+    apart = detect_thermal(img, params=ThermalParams(grow=False))
+    assert apart.grow_threshold is None
+    widths = [b[2] - b[0] for b in apart.boxes_xyxy_px if b[0] < 400]
+    assert len(widths) == 2 and max(widths) <= 7  # the two motors, each alone

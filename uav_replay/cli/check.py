@@ -1,4 +1,8 @@
-"""``uav-replay check RECORDING [--json] [--config FILE] [--fail-on KINDS]``: timestamp alignment.
+"""``uav-replay check RECORDING [--json] [--config FILE] [--fail-on KINDS] [--motion]``: timestamp alignment.
+
+``--motion`` adds each sensor's clock offset to VICON estimated from the drone's motion (the
+detected track matched against the projected truth over lags of -200..+200 ms), with its
+precision; RGB is included when detector weights exist.
 
 Exit 0 when every threshold holds, 1 when some do not (each problem on its own line with its
 time), 2 for unusable input (missing / unreadable recording, bad config).
@@ -23,7 +27,17 @@ def register(subparsers) -> None:
     p.add_argument("--fail-on", help="comma-separated problem kinds that fail the check "
                                      "(e.g. gap,duplicate,backwards), 'all' or 'none'; default: config, else all "
                                      "but missing/no_stamp")
+    p.add_argument("--motion", action="store_true",
+                   help="also estimate each sensor's offset to VICON from the drone's motion (runs the thermal "
+                        "detector; slower)")
+    p.add_argument("--weights", help="with --motion: RGB detector weights (default: the shipped ones, if present)")
     p.set_defaults(func=run)
+
+
+def _shipped_rgb_weights() -> bool:
+    from importlib import resources
+
+    return (resources.files("uav_replay.pipeline") / "weights" / "rgb_detector.pt").is_file()
 
 
 def _fail_on(text: str | None) -> tuple[str, ...] | None:
@@ -71,12 +85,36 @@ def run(args: argparse.Namespace) -> int:
     name = ", ".join(args.recording)
     with open_source(paths, contract=config.contract) as src:
         report = check_recording(src, params=params, contract=config.contract, recording=name)
+        motion = None
+        if args.motion:
+            from uav_replay.replay.motion import motion_offsets
+
+            sensors, detector = ("thermal", "lidar"), None
+            if args.weights or _shipped_rgb_weights():  # the RGB detector (imports torch: seconds)
+                from uav_replay.pipeline.rgb import RgbDetector
+
+                sensors, detector = ("rgb",) + sensors, RgbDetector.load(args.weights)
+            motion = motion_offsets(src, sensors=sensors, detector=detector)
         warnings = list(src.warnings)
     for w in warnings:
         print(f"uav-replay check: warning: {w}", file=sys.stderr)
     if args.json:
-        json.dump(report.to_json(), sys.stdout, indent=1)
+        body = report.to_json()
+        if motion is not None:
+            body["motion_offsets"] = {k: {"ok": m.ok, "offset_ms": m.offset_ns / 1e6 if m.ok else None,
+                                          "precision_ms": m.precision_ns / 1e6 if m.ok else None,
+                                          "samples": m.samples, "inliers": m.inliers, "at_bound": m.at_bound,
+                                          "reason": m.reason} for k, m in motion.items()}
+        json.dump(body, sys.stdout, indent=1)
         print()
     else:
         _print_text(report)
+        if motion is not None:
+            print("motion-based offset to VICON (sensor stamp - capture):")
+            for k, m in motion.items():
+                if m.ok:
+                    print(f"  {k:<8} {m.offset_ns / 1e6:+8.2f} ms +- {m.precision_ns / 1e6:.2f} ms "
+                          f"({m.inliers}/{m.samples} samples{', AT SEARCH BOUND' if m.at_bound else ''})")
+                else:
+                    print(f"  {k:<8} -  ({m.reason})")
     return EXIT_OK if report.passed else EXIT_CHECK_FAILED

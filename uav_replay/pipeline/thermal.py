@@ -76,6 +76,9 @@ class ThermalParams:
     :param core_weight: weight of the hot-core term in the score: ``score = base * (1 - w + w *
         core)``, ``core = (max - median) / (max - ring median)`` inside the blob, in [0, 1] (0 for a
         uniform warm plate, near 1 for motors on a cooler body).
+    :param grow: hysteresis: when Yen's threshold is above the floor (``min_threshold`` and the
+        noise floor), blobs seeded above it grow into connected pixels above the floor.
+    :param grow_max_fg_fraction: ... only when at most this fraction of the frame is above the floor.
     :param max_static_fraction: with a :class:`StaticHeatModel`, a blob whose sampled pixels are
         more than this fraction on static cells is rejected (``REJECT_STATIC``).
     """
@@ -101,6 +104,8 @@ class ThermalParams:
     exclude_xyxy_px: tuple[tuple[int, int, int, int], ...] = ()
     core_weight: float = 0.4
     max_static_fraction: float = 0.5
+    grow: bool = True
+    grow_max_fg_fraction: float = 0.05
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.core_weight <= 1.0 or not 0.0 <= self.max_static_fraction <= 1.0:
@@ -148,10 +153,11 @@ class ThermalResult:
     """Everything :func:`detect_thermal` computed for one frame.
 
     :param histogram: ``(256,)`` int64 histogram of the whole frame (sampled, see ``hist_stride``).
-    :param threshold: grey level used; foreground is ``image > threshold``.
+    :param threshold: grey level used; foreground (blob seeds) is ``image > threshold``.
+    :param grow_threshold: the floor blobs grew to (hysteresis), or None when they did not grow.
     :param yen_threshold: Yen's first value, before ``min_threshold`` and refinement.
     :param raw_mask / mask: ``(h, w)`` uint8 {0, 1} masks of the searched area (ROI or full frame),
-        before and after closing.
+        before and after closing (above ``grow_threshold`` when it is set).
     :param roi_xyxy_px: the searched area ``(4,)`` int, full frame when no ROI was given.
     :param candidates: every component of at least 2 px, with stats and rejection reasons.
     :param boxes_xyxy_px / scores: ``(K, 4)`` / ``(K,)`` accepted boxes (full-image px), best first.
@@ -171,6 +177,7 @@ class ThermalResult:
     box_xyxy_px: np.ndarray | None
     score: float
     frame_rejection: str | None
+    grow_threshold: int | None = None
 
 
 def yen_threshold(histogram: np.ndarray) -> int:
@@ -366,7 +373,8 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
     hsrc = img if st_ == 1 else np.ascontiguousarray(img[::st_, ::st_])
     hist = cv2.calcHist([hsrc], [0], None, [256], [0, 256]).reshape(256).astype(np.int64)
     yen = yen_threshold(hist)
-    thr = max(yen, params.min_threshold, _noise_floor(hist, params.noise_k))
+    floor = max(params.min_threshold, _noise_floor(hist, params.noise_k))
+    thr = max(yen, floor)
     fg_fraction = float(hist[thr + 1:].sum()) / hsrc.size
     # A target of a few dozen pixels leaves the histogram unimodal and Yen splits the background
     # itself: re-apply Yen to the part above the threshold until the foreground is plausible.
@@ -377,7 +385,14 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
         upper[:thr + 1] = 0
         thr = max(yen_threshold(upper), thr + 1)
         fg_fraction = float(hist[thr + 1:].sum()) / hsrc.size
-    raw = (sub > thr).view(np.uint8)
+    seed = raw = (sub > thr).view(np.uint8)
+    # Hysteresis: when Yen sits above the noise floor (hot motors on a smaller, cooler body), blobs
+    # grow from the pixels above Yen's threshold into the connected pixels above the floor, so
+    # the body joins its motors. Only while the floor's foreground stays small.
+    grow = params.grow and floor < thr and hist[floor + 1:].sum() <= params.grow_max_fg_fraction * hsrc.size
+    low = floor if grow else None
+    if low is not None:
+        raw = (sub > low).view(np.uint8)
     if params.closing_px > 1:
         mask = _close_occupied(raw, params.closing_px)
     else:
@@ -388,7 +403,7 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
                rejection: str | None) -> ThermalResult:
         best = boxes[0].copy() if len(boxes) else None
         return ThermalResult(hist, thr, yen, fg_fraction, raw, mask, roi, cands, boxes, scores,
-                             best, float(scores[0]) if len(scores) else 0.0, rejection)
+                             best, float(scores[0]) if len(scores) else 0.0, rejection, low)
 
     if fg_fraction > params.max_fg_fraction:
         return result((), empty4, np.zeros(0), REJECT_FG_FRACTION)
@@ -402,9 +417,12 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
     comp_stats: list[np.ndarray] = []
     comp_ref: list[tuple[np.ndarray, int, int, int]] = []  # (labels, y0, x0, label) per component
     for y0, y1, x0, x1 in pieces:
-        _, lab_img, st_p, _ = cv2.connectedComponentsWithStats(mask[y0:y1, x0:x1], connectivity=8)
+        n_p, lab_img, st_p, _ = cv2.connectedComponentsWithStats(mask[y0:y1, x0:x1], connectivity=8)
         st_p = st_p[1:]
-        keep_p = np.flatnonzero(st_p[:, cv2.CC_STAT_AREA] >= 2)
+        ok_p = st_p[:, cv2.CC_STAT_AREA] >= 2
+        if low is not None:  # grown blobs must hold a seed
+            ok_p &= np.bincount(lab_img[seed[y0:y1, x0:x1] > 0], minlength=n_p)[1:] > 0
+        keep_p = np.flatnonzero(ok_p)
         if not len(keep_p):
             continue
         sel = st_p[keep_p].copy()

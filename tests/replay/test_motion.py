@@ -1,0 +1,93 @@
+"""Motion-based offsets on a short simulated recording with injected clock offsets."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from uav_replay.replay.motion import collect_tracks, motion_offsets, reference_tracks
+from uav_replay.replay.source import open_source
+from uav_replay.sim.scenario import ClockParams, Clocks, Scenario
+
+FLIR_OFFSET_MS = 30.0
+
+
+@pytest.fixture(scope="session")
+def offset_recording(tmp_path_factory):
+    """2.5 s, seed 7, thermal stamps 30 ms ahead of capture (latency floor 8 ms, unobservable by check)."""
+    from uav_replay.replay.simulate import simulate_to_file
+
+    sc = replace(Scenario(), clock=Clocks(flir=ClockParams(FLIR_OFFSET_MS, -15.0, 8.0, 1.5),
+                                          hokuyo=ClockParams(-20.0, 5.0, 2.0, 0.4)))
+    path = tmp_path_factory.mktemp("motion") / "offsets.mcap"
+    simulate_to_file(path, sc, seed=7, duration_s=2.5)
+    return path
+
+
+def test_truth_boxes_recover_the_thermal_offset(offset_recording):
+    with open_source(offset_recording) as src:
+        res = motion_offsets(src, sensors=("thermal",), truth_boxes=True)
+    r = res["thermal"]
+    assert r.ok and r.samples >= 50
+    # the truth box bounds the warm mesh, the reference a box of the drone's size: a few ms of
+    # model error remain (measured 0.1-8 ms over 7 recordings); the thermal goal is +-6 ms
+    assert abs(r.offset_ns / 1e6 - FLIR_OFFSET_MS) <= 6.0
+    assert 0 < r.precision_ns < 3e6
+
+
+def test_thermal_detections_recover_the_offset_within_6_ms(offset_recording):
+    with open_source(offset_recording) as src:
+        res = motion_offsets(src, sensors=("thermal", "lidar"))
+    r = res["thermal"]
+    assert r.ok and r.inliers >= 40
+    assert abs(r.offset_ns / 1e6 - FLIR_OFFSET_MS) <= 6.0
+    assert "lidar" in res  # estimated (precision is poor while the drone is seldom in the scan plane)
+
+
+def test_reference_is_on_the_vicon_clock_and_projects_into_the_image(offset_recording):
+    with open_source(offset_recording) as src:
+        tracks = collect_tracks(src, sensors=("thermal",), truth_boxes=True)
+    refs = reference_tracks(tracks)
+    t, uv = refs["thermal"]
+    assert np.all(np.diff(t) > 0) and len(t) >= 200  # 100 Hz VICON over 2.5 s
+    assert np.all((uv[:, 0] > -50) & (uv[:, 0] < 690) & (uv[:, 1] > -50) & (uv[:, 1] < 560))
+    meas = np.asarray(tracks.meas["thermal"])
+    assert meas.shape[1] == 2 and len(meas) == len(tracks.meas_t_ns["thermal"])
+
+
+def test_unknown_sensor_is_refused(offset_recording):
+    with open_source(offset_recording) as src, pytest.raises(ValueError):
+        motion_offsets(src, sensors=("sonar",))
+
+
+def test_motion_offsets_become_clock_overrides(offset_recording):
+    from uav_replay.replay.clock import ClockOverride, estimate_clock
+    from uav_replay.replay.motion import clock_overrides_from_motion
+
+    with open_source(offset_recording) as src:
+        res = motion_offsets(src, sensors=("thermal",), truth_boxes=True)
+        plain = estimate_clock(src, contract=src.contract)
+        ov = clock_overrides_from_motion(res)
+        pinned = estimate_clock(src, contract=src.contract, overrides=ov)
+    # the latency-floor estimate cannot see the 8 ms floor (VICON's is 1 ms): about 7 ms short
+    assert plain.for_sensor("flir").offset_ms == pytest.approx(FLIR_OFFSET_MS - 7.0, abs=1.0)
+    assert pinned.for_sensor("flir").offset_ms == pytest.approx(res["thermal"].offset_ns / 1e6, abs=0.01)
+    assert set(ov) == {"flir"}
+    # a configured offset wins over the estimate
+    kept = clock_overrides_from_motion(res, {"flir": ClockOverride(offset_ms=1.0)})
+    assert kept["flir"].offset_ms == 1.0
+
+
+def test_check_motion_prints_each_offset(offset_recording, capsys):
+    import json
+
+    from uav_replay.cli.main import main
+
+    main(["check", str(offset_recording), "--motion", "--json"])
+    body = json.loads(capsys.readouterr().out)
+    th = body["motion_offsets"]["thermal"]
+    assert th["ok"] and abs(th["offset_ms"] - FLIR_OFFSET_MS) <= 6.0 and 0 < th["precision_ms"] < 3.0
+    assert "lidar" in body["motion_offsets"]
+    main(["check", str(offset_recording), "--motion"])
+    text = capsys.readouterr().out
+    assert "motion-based offset to VICON" in text and "thermal" in text and " ms +- " in text

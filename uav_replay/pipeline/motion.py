@@ -1,0 +1,214 @@
+"""Motion-based clock offsets: the lag that best aligns a sensor's track with the VICON truth.
+
+A sensor stamps a measurement of the drone at ``stamp = capture + offset`` (its clock offset to
+the host clock, on which VICON is). Given the measured track ``m_i`` at stamps ``t_i`` (box
+centres in px for a camera, cluster centres in m for the lidar) and the truth ``r(t)`` expressed
+the same way (VICON projected into the camera, or moved into the lidar frame), the offset is::
+
+    o* = argmin_o  sum_i rho(m_i - b - r(t_i - o)),    b = constant bias (box centre vs body origin)
+
+searched on a grid of candidate lags with a robust cost (median absolute residual after the
+median bias), then refined by Gauss-Newton on the inliers. Precision: the Gauss-Newton standard
+error ``s / sqrt(sum |dr/dt|^2)`` with ``s`` the inlier residual scatter - it is small when the
+drone moves fast across the view and large when it hovers (no motion, no information).
+
+Pure numpy: no file I/O. Time in integer ns at the interface, seconds inside the maths.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from uav_replay.geometry import transform_points
+
+
+@dataclass(frozen=True, slots=True)
+class MotionParams:
+    """Tuning of :func:`estimate_motion_offset`.
+
+    :param min_lag_ms: / :param max_lag_ms: searched offsets, ms (``[min, max]``).
+    :param step_ms: grid step of the coarse search, ms.
+    :param inlier_k: inliers have ``|residual| <= inlier_k * 1.4826 * MAD`` at the coarse optimum.
+    :param min_scale: floor on that scale (measurement units; keeps a perfect track usable).
+    :param min_samples: fewer usable samples than this: no estimate (``ok`` False).
+    :param iterations: Gauss-Newton refinements.
+    """
+
+    min_lag_ms: float = -200.0
+    max_lag_ms: float = 200.0
+    step_ms: float = 1.0
+    inlier_k: float = 3.0
+    min_scale: float = 1e-3
+    min_samples: int = 10
+    iterations: int = 5
+
+    def __post_init__(self) -> None:
+        if not self.max_lag_ms > self.min_lag_ms or not self.step_ms > 0 or self.min_samples < 3:
+            raise ValueError(f"expected min_lag_ms < max_lag_ms, step_ms > 0, min_samples >= 3, found "
+                             f"{self.min_lag_ms}, {self.max_lag_ms}, {self.step_ms}, {self.min_samples}")
+
+
+@dataclass(frozen=True, slots=True)
+class MotionOffset:
+    """Result of :func:`estimate_motion_offset`.
+
+    :param offset_ns: estimated ``stamp - capture`` of the measured sensor, ns (0 when not ``ok``).
+    :param precision_ns: one-sigma standard error of ``offset_ns``, ns (inf when not ``ok``).
+    :param samples: measurements usable at every candidate lag; :param inliers: used in the fit.
+    :param residual_rms: inlier residual RMS after bias and offset (measurement units).
+    :param bias: ``(D,)`` mean bias ``measurement - truth`` over the fit (measurement units).
+    :param lags_ns: / :param cost: the coarse search: candidate offsets and their robust cost.
+    :param at_bound: the optimum is on the edge of the searched range (the true offset may be outside).
+    :param reason: why there is no estimate (``ok`` False), else "".
+    """
+
+    ok: bool
+    offset_ns: int
+    precision_ns: float
+    samples: int
+    inliers: int
+    residual_rms: float
+    bias: np.ndarray
+    lags_ns: np.ndarray = field(repr=False)
+    cost: np.ndarray = field(repr=False)
+    at_bound: bool = False
+    reason: str = ""
+
+
+def _interp(t_s: np.ndarray, ref_t_s: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    return np.stack([np.interp(t_s, ref_t_s, ref[:, d]) for d in range(ref.shape[1])], axis=1)
+
+
+def _failed(reason: str, n: int, dim: int) -> MotionOffset:
+    return MotionOffset(False, 0, float("inf"), n, 0, float("nan"), np.full(dim, np.nan), np.zeros(0), np.zeros(0),
+                        False, reason)
+
+
+def estimate_motion_offset(meas_t_ns: np.ndarray, meas: np.ndarray, ref_t_ns: np.ndarray, ref: np.ndarray, *,
+                           ref_basis: np.ndarray | None = None, params: MotionParams = MotionParams()) -> MotionOffset:
+    """Offset of a measured track's stamps against a reference (truth) track.
+
+    :param meas_t_ns: ``(N,)`` int64 stamps of the measurements (the sensor's clock), ns.
+    :param meas: ``(N, D)`` measurements (e.g. box centres ``[u, v]`` px).
+    :param ref_t_ns: ``(M,)`` int64 increasing stamps of the reference (host clock), ns.
+    :param ref: ``(M, D)`` the reference in the same space and units as ``meas``.
+    :param ref_basis: ``(M, K)`` optional regressors at the reference stamps on which the bias
+        ``measurement - reference`` may depend linearly (e.g. the image scale ``f / z``: a point
+        off the body origin by a fixed distance shifts the box centre by that many px per m).
+        None: a constant bias.
+    :returns: :class:`MotionOffset`; ``ok`` False (with ``reason``) when too few samples overlap.
+    """
+    mt = np.asarray(meas_t_ns, np.int64).reshape(-1)
+    m = np.asarray(meas, np.float64).reshape(len(mt), -1)
+    rt = np.asarray(ref_t_ns, np.int64).reshape(-1)
+    r = np.asarray(ref, np.float64).reshape(len(rt), -1)
+    if m.shape[1] != r.shape[1]:
+        raise ValueError(f"expected measurements and reference of the same dimension, found {m.shape[1]} "
+                         f"and {r.shape[1]}")
+    basis = None
+    if ref_basis is not None:
+        basis = np.asarray(ref_basis, np.float64)
+        basis = basis.reshape(len(basis), -1)
+        if len(basis) != len(rt):
+            raise ValueError(f"expected one ref_basis row per reference sample ({len(rt)}), found {len(basis)}")
+    if len(rt) > 1 and np.any(np.diff(rt) <= 0):
+        raise ValueError("expected strictly increasing reference stamps, found a repeat or a step back")
+    p = params
+    dim = m.shape[1]
+    if len(rt) < 2:
+        return _failed(f"expected at least 2 reference samples, found {len(rt)}", 0, dim)
+    t0 = int(rt[0])
+    rts = (rt - t0) / 1e9
+    mts = (mt - t0) / 1e9
+    lo_s, hi_s = p.min_lag_ms / 1e3, p.max_lag_ms / 1e3
+    # Usable at every lag: t - o inside the reference for all o in [lo, hi].
+    use = np.isfinite(m).all(axis=1) & (mts - hi_s >= rts[0]) & (mts - lo_s <= rts[-1])
+    mts, m = mts[use], m[use]
+    n = len(mts)
+    if n < p.min_samples:
+        return _failed(f"expected at least {p.min_samples} measurements inside the truth's time span, found {n}",
+                       n, dim)
+    lags_s = np.arange(lo_s, hi_s + 1e-12, p.step_ms / 1e3)
+    cost = np.empty(len(lags_s))
+    for k, o in enumerate(lags_s):
+        res = m - _interp(mts - o, rts, r)
+        res -= np.median(res, axis=0)
+        cost[k] = float(np.median(np.linalg.norm(res, axis=1)))
+    k0 = int(np.argmin(cost))
+    o = float(lags_s[k0])
+    res = m - _interp(mts - o, rts, r)
+    res -= np.median(res, axis=0)
+    scale = max(1.4826 * float(np.median(np.linalg.norm(res, axis=1))), p.min_scale)
+    inl = np.linalg.norm(res, axis=1) <= p.inlier_k * scale
+    if inl.sum() < p.min_samples:
+        return _failed(f"expected at least {p.min_samples} inliers, found {int(inl.sum())}", n, dim)
+    # Gauss-Newton on (offset, bias) over the inliers; r(t - o) moves by -v * d_o. The bias is
+    # linear in [1, basis(t - o)] per axis; the offset's Jacobian is taken orthogonal to it.
+    vel = np.gradient(r, rts, axis=0)
+    mi, ti = m[inl], mts[inl]
+    scale_r = max(float(np.sum(r * r)) / r.size, 1.0)
+
+    def fit(o_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        pred = _interp(ti - o_s, rts, r)
+        A = np.ones((len(ti), 1))
+        if basis is not None:
+            A = np.column_stack([A, _interp(ti - o_s, rts, basis)])
+        y = mi - pred
+        coef = np.linalg.lstsq(A, y, rcond=None)[0]
+        v = _interp(ti - o_s, rts, vel)
+        vc = v - A @ np.linalg.lstsq(A, v, rcond=None)[0]
+        return y - A @ coef, vc, (A @ coef).mean(axis=0)
+
+    for _ in range(p.iterations):
+        e, vc, bias = fit(o)
+        den = float(np.sum(vc * vc))
+        if den <= 1e-12 * len(vc) * scale_r:  # rounding of a still truth
+            return _failed("expected the truth to move during the measurements, found it still", n, dim)
+        step = -float(np.sum(vc * e)) / den
+        o = float(np.clip(o + step, lo_s, hi_s))
+        if abs(step) < 1e-7:
+            break
+    e, vc, bias = fit(o)
+    n_bias = 1 if basis is None else 1 + basis.shape[1]
+    dof = max(e.size - dim * n_bias - 1, 1)
+    s2 = float(np.sum(e * e)) / dof
+    precision_s = float(np.sqrt(s2 / max(float(np.sum(vc * vc)), 1e-300)))
+    at_bound = k0 in (0, len(lags_s) - 1)
+    return MotionOffset(True, int(round(o * 1e9)), precision_s * 1e9, n, int(inl.sum()),
+                        float(np.sqrt(np.mean(np.sum(e * e, axis=1)))), bias, np.round(lags_s * 1e9).astype(np.int64),
+                        cost, at_bound, "")
+
+
+def project_points_px(points_world_m: np.ndarray, *, K: np.ndarray, T_world_cam: np.ndarray) -> np.ndarray:
+    """Pinhole projection of world points: ``(N, 3)`` m -> ``(N, 2)`` ``[u, v]`` px (NaN behind the camera).
+
+    :param K: ``(3, 3)`` camera matrix, px. :param T_world_cam: ``(4, 4)`` optical frame in world.
+    """
+    pc = transform_points(np.linalg.inv(T_world_cam), np.asarray(points_world_m, np.float64).reshape(-1, 3))
+    uvw = pc @ np.asarray(K, np.float64).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = uvw[:, :2] / uvw[:, 2:3]
+    uv[pc[:, 2] <= 1e-6] = np.nan
+    return uv
+
+
+def project_box_centres_px(T_world_drone: np.ndarray, *, half_extents_m: np.ndarray, K: np.ndarray,
+                           T_world_cam: np.ndarray) -> np.ndarray:
+    """Centre of the image box around each drone pose's 3D box: what a detector's box centre sees.
+
+    The projected body origin is off the detected box's centre by an amount that changes with the
+    view (perspective, attitude), and a changing bias aliases into the lag; the centre of the
+    projected box of the drone's extent follows the detection closely.
+
+    :param T_world_drone: ``(N, 4, 4)`` drone poses. :param half_extents_m: ``(3,)`` half sizes
+        along the drone's x, y, z, m.
+    :returns: ``(N, 2)`` ``[u, v]`` px; NaN where a corner is behind the camera.
+    """
+    T = np.asarray(T_world_drone, np.float64).reshape(-1, 4, 4)
+    h = np.asarray(half_extents_m, np.float64).reshape(3)
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], np.float64) * h
+    pw = np.einsum("nij,kj->nki", T[:, :3, :3], corners) + T[:, None, :3, 3]
+    uv = project_points_px(pw.reshape(-1, 3), K=K, T_world_cam=T_world_cam).reshape(len(T), 8, 2)
+    return (uv.min(axis=1) + uv.max(axis=1)) / 2
