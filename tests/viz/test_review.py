@@ -125,3 +125,12 @@ def test_existing_output_kept_without_force(sim_recording, tmp_path) -> None:
     out.write_bytes(b"earlier")
     assert main(["run", str(sim_recording), "-o", str(out), "--cameras", "thermal", "--no-progress"]) == 4
     assert out.read_bytes() == b"earlier"
+
+
+def test_run_motion_applies_a_precise_thermal_offset(sim_recording, tmp_path) -> None:
+    res = run_recording(sim_recording, params=RunParams(cameras=("thermal",)), motion=True, progress=False,
+                        outputs=RunOutputs(None, None))
+    mo = res.summary["motion_offsets"]
+    assert mo["thermal"]["ok"] and mo["thermal"]["applied"] == (mo["thermal"]["precision_ms"] <= 5.0)
+    # The simulator's default FLIR offset is 12.5 ms (tests/replay/test_motion.py checks accuracy).
+    assert abs(mo["thermal"]["offset_ms"] - 12.5) < 6.0

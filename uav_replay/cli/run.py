@@ -41,6 +41,8 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--iso-threshold", type=float, default=6400.0, help="ISO at or above which thermal is used")
     p.add_argument("--weights", help="RGB detector weights (default: shipped)")
     p.add_argument("--no-images", action="store_true", help="log boxes and trajectories only (tiny .rrd)")
+    p.add_argument("--motion", action="store_true",
+                   help="estimate clock offsets to VICON from motion (as check --motion) and apply them first")
     p.add_argument("--passthrough", action="store_true", help="replay and log without perception")
     p.add_argument("--serve", action="store_true",
                    help="stream to a Rerun viewer on 127.0.0.1 over gRPC instead of writing a file "
@@ -115,6 +117,6 @@ def run(args: argparse.Namespace) -> int:
     outputs = RunOutputs(rrd=None if args.serve else out, report_dir=report_dir,
                          serve_url=args.serve_url if args.serve else None, images=not args.no_images)
     result = run_recording(rec_paths, params=params, outputs=outputs, config_path=args.config, rate=args.rate,
-                           progress=not args.no_progress)
+                           progress=not args.no_progress, motion=args.motion)
     print(result.summary_text())
     return 130 if result.interrupted else 0

@@ -76,11 +76,13 @@ class RunResult:
 
 
 def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs, config_path: str | None = None,
-                  rate: float = 0.0, progress: bool = True, detector: Any = None) -> RunResult:
+                  rate: float = 0.0, progress: bool = True, detector: Any = None, motion: bool = False) -> RunResult:
     """Replay ``paths`` through every stage, log to Rerun, write the report.
 
     :param paths: a recording (file, list of files, rosbag2 folder).
     :param rate: 1.0 paces frames in real time; 0 runs as fast as possible.
+    :param motion: estimate each camera's (and the lidar's) clock offset to VICON from motion
+        (``check --motion``) and apply it before evaluating; configured offsets still win.
     """
     from tqdm import tqdm
 
@@ -100,6 +102,18 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
         check = check_recording(src, params=check_params(config), contract=config.contract, recording=name)
         clock = estimate_clock(src, mode=config.mode, contract=config.contract, overrides=config.clock_overrides,
                                params=config.clock_params)
+        motion_report: dict[str, Any] = {}
+        if motion:
+            from uav_replay.replay.motion import clock_overrides_from_motion, motion_offsets
+
+            sensors = ("thermal", "lidar") + (("rgb",) if "rgb" in params.cameras and detector is not None else ())
+            offsets = motion_offsets(src, sensors=sensors, detector=detector)
+            overrides = clock_overrides_from_motion(offsets, config.clock_overrides)
+            clock = estimate_clock(src, mode=config.mode, contract=config.contract, overrides=overrides,
+                                   params=config.clock_params)
+            motion_report = {k: {"ok": m.ok, "offset_ms": m.offset_ns / 1e6, "precision_ms": m.precision_ns / 1e6,
+                                 "applied": k in ("rgb", "thermal", "lidar") and m.ok and not m.at_bound
+                                 and m.precision_ns <= 5e6} for k, m in offsets.items()}
         runner = Runner(src, params=params, detector=detector, clock=clock)
         rec = rrd.new_recording(recording_id=f"uav-replay:{Path(name).name}")
         tmp = None
@@ -146,6 +160,8 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
                                                         "problems": [p.line() for p in check.problems]})
         if interrupted:
             summary["interrupted"] = True
+        if motion_report:
+            summary["motion_offsets"] = motion_report
     rec_s = 0.0 if t_first is None or last_t is None else (last_t - t_first) / 1e9
     rrd_path = None
     if tmp is not None:
