@@ -489,7 +489,9 @@ class Runner:
             "stages": stages,
             "sync": _stats_dict(self.sync_stats),
             "evaluation": "VICON" if self.has_vicon else "skipped: the recording has no VICON stream",
-            "axes_note": "X, Y, Z are world (VICON) axes; position_detail has camera axes (lateral, vertical, depth).",
+            "position_mae_mm_world": {s: _axes(extra[s], "mae_mm", frame="world") for s in extra},
+            "axes_note": "Table IV's X, Y, Z are the paper's camera axes: X lateral, Y vertical, Z depth "
+                         "(position_mae_mm_world has VICON's world axes; position_detail has both).",
         }
 
 
@@ -503,11 +505,20 @@ def _raw_scan(scan) -> LidarFrame:
     return LidarFrame(scan.stamp_ns, pts, np.full(len(pts), -1), empty, np.zeros((0, 3)))
 
 
-def _axes(d: dict[str, Any], key: str) -> dict[str, float | None]:
-    """``{x, y, z}`` of one world-axis statistic (``mae_mm`` or ``pct``) of an Evaluator dict."""
-    w = d.get("position_world") or {}
+# Table IV's X, Y, Z are the camera's axes, as in the paper (its Z is the depth axis and carries the
+# largest error): X = lateral (optical x, right), Y = vertical (optical y, down), Z = depth.
+PAPER_AXES = {"x": "lateral", "y": "vertical", "z": "depth"}
+
+
+def _axes(d: dict[str, Any], key: str, *, frame: str = "camera") -> dict[str, float | None]:
+    """``{x, y, z}`` of one statistic (``mae_mm`` or ``pct_extent``) of an Evaluator dict.
+
+    :param frame: ``"camera"`` (the paper's axes, :data:`PAPER_AXES`) or ``"world"`` (VICON x, y, z).
+    """
+    w = d.get("position_camera" if frame == "camera" else "position_world") or {}
     v = w.get({"mae_mm": "mae_mm", "pct_extent": "mae_pct_of_extent"}[key]) or {}
-    return {ax: v.get(ax) for ax in "xyz"}
+    names = PAPER_AXES if frame == "camera" else {a: a for a in "xyz"}
+    return {ax: v.get(names[ax]) for ax in "xyz"}
 
 
 def _stats_dict(stats: Any) -> dict[str, Any]:
