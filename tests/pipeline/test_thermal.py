@@ -207,3 +207,218 @@ def test_hysteresis_joins_a_far_drones_motors_through_its_body():
     assert apart.grow_threshold is None
     widths = [b[2] - b[0] for b in apart.boxes_xyxy_px if b[0] < 400]
     assert len(widths) == 2 and max(widths) <= 7  # the two motors, each alone
+
+
+# -- the grey-level background model (AGC-normalised, never learnt under the track) ---------------
+
+def _agc_frame(rng: np.random.Generator, *, drone_xy=None, plate=True, high: float = 1.0,
+               shape=(256, 320)) -> np.ndarray:
+    """A scene in relative temperature (0..1) through a camera AGC: grey = 255 (T / high) ** 0.6.
+
+    Background 0.28-0.34 (vertical gradient), a warm plate (0.42) at rows 40-70, cols 240-280;
+    the drone (optional): body 0.55 on 36 x 20 px with hot motors (1.0) at its corners.
+    """
+    h, w = shape
+    t = np.linspace(0.28, 0.34, h, dtype=np.float32)[:, None] + 0.003 * rng.standard_normal(shape, np.float32)
+    if plate:
+        t[40:70, 240:280] = 0.42
+    if drone_xy is not None:
+        x, y = drone_xy
+        t[y + 3:y + 17, x + 5:x + 31] = 0.55
+        for mx, my in ((x, y), (x + 30, y), (x, y + 14), (x + 30, y + 14)):
+            t[my:my + 6, mx:mx + 6] = 1.0
+    return np.clip(255.0 * np.clip(t / high, 0, 1) ** 0.6, 0, 255).astype(np.uint8)
+
+
+def _track_loop(frames, *, background, exclude_track: bool = True, dt_s: float = 1 / 30):
+    """Detect -> track -> observe, as the runner does; yields (result, track output) per frame."""
+    from uav_replay.pipeline.track import BoxTracker, TrackerInput, TrackerParams
+
+    tracker = BoxTracker(TrackerParams(birth_hits=2, max_misses=5))
+    for k, img in enumerate(frames):
+        res = detect_thermal(img, background=background)
+        out = tracker.step(TrackerInput(dt_s, res.boxes_xyxy_px, res.scores))
+        keep = out.box_xyxy_px if exclude_track and out.box_xyxy_px is not None else None
+        background.observe(img, dt_s=0.0 if k == 0 else dt_s, exclude_xyxy_px=keep)
+        yield res, out
+
+
+def test_background_keeps_a_hovering_tracked_drone_for_10_s():
+    rng = np.random.default_rng(11)
+    box = (140, 150, 176, 170)
+    frames = (_agc_frame(rng, drone_xy=box[:2]) for _ in range(300))  # 10 s at 30 fps, not moving
+    bg = th.ThermalBackground((256, 320))
+    hits = 0
+    for k, (res, out) in enumerate(_track_loop(frames, background=bg)):
+        if k >= 2:
+            assert out.box_xyxy_px is not None, k
+            np.testing.assert_allclose(out.box_xyxy_px, box, atol=2.0)
+            hits += 1
+        if k >= 60:  # armed and trusted: the plate is background, the drone is not
+            assert res.background_fit is not None
+            plate = next(c for c in res.candidates if c.box_xyxy_px[0] >= 230)
+            assert th.REJECT_BACKGROUND in plate.reasons and plate.background_fraction > 0.9
+            drone = next(c for c in res.candidates if c.box_xyxy_px[0] < 200)
+            assert drone.accepted and drone.background_fraction == 0.0
+    assert hits == 298
+    st = bg.params.stride_px
+    assert bg.armed and not bg.trusted[160 // st, 158 // st] and bg.trusted[55 // st, 260 // st]
+
+
+def test_background_learns_a_hovering_drone_when_the_track_is_not_excluded():
+    # The same flight without excluding the track: the hovering drone fades into the background
+    # (what the exclusion prevents) - shows the hover test above can fail.
+    rng = np.random.default_rng(11)
+    frames = (_agc_frame(rng, drone_xy=(140, 150)) for _ in range(150))
+    bg = th.ThermalBackground((256, 320), params=th.BackgroundParams(tau_s=1.0))
+    last = [out for _, out in _track_loop(frames, background=bg, exclude_track=False)][-30:]
+    assert all(o.box_xyxy_px is None for o in last)
+
+
+def test_plate_revealed_by_an_agc_change_is_background():
+    # While the hot drone is in view the AGC compresses the warm plate under the contrast test;
+    # when the drone leaves, the AGC rescales (high 1.0 -> 0.55) and the plate looks like a target.
+    rng = np.random.default_rng(12)
+    n_in, n_out = 75, 45
+    highs = [1.0] * n_in + [0.55 + 0.45 * np.exp(-k / 9) for k in range(n_out)]  # AGC tau 0.3 s
+    frames = [_agc_frame(rng, drone_xy=(20 + 2 * k, 160) if k < n_in else None, high=h) for k, h in enumerate(highs)]
+    plate0 = next(c for c in detect_thermal(frames[0]).candidates if c.box_xyxy_px[0] >= 230)
+    assert plate0.reasons == (th.REJECT_CONTRAST,)  # hidden while the drone drives the AGC
+    revealed = detect_thermal(frames[-1])  # without the model the revealed plate is the target
+    assert revealed.box_xyxy_px is not None and revealed.box_xyxy_px[0] == 240
+    bg = th.ThermalBackground((256, 320))
+    for k, (res, out) in enumerate(_track_loop(frames, background=bg)):
+        if k >= n_in + 15:  # the AGC has rescaled: the plate passes every single-frame test
+            plate = next(c for c in res.candidates if c.box_xyxy_px[0] >= 230)
+            assert plate.reasons == (th.REJECT_BACKGROUND,), k
+            assert res.box_xyxy_px is None and out.box_xyxy_px is None, k
+            assert res.background_fit.gain > 1.2
+        elif 40 <= k < n_in:
+            assert out.box_xyxy_px is not None and out.box_xyxy_px[1] == pytest.approx(160, abs=2)
+
+
+def test_background_fit_recovers_gain_and_offset():
+    rng = np.random.default_rng(13)
+    base = np.clip(np.linspace(40, 200, 320)[None, :] + rng.normal(0, 1.0, (256, 320)), 0, 255)
+    bg = th.ThermalBackground((256, 320), params=th.BackgroundParams(warmup_frames=3))
+    for k in range(3):
+        bg.observe(base.astype(np.uint8), dt_s=1 / 30)
+    assert bg.armed
+    img = base * 1.2 - 15.0
+    img[100:140, 100:160] = 250  # a target: an outlier of the fit
+    fit = bg.fit(np.clip(img, 0, 255).astype(np.uint8))
+    assert fit.gain == pytest.approx(1.2, abs=0.02) and fit.offset == pytest.approx(-15.0, abs=2.0)
+    assert fit.delta == pytest.approx(12.0) and fit.samples == 16 * 20 - 2 * 3  # every grid point but the target's
+
+
+def test_background_needs_consecutive_video_rate_frames():
+    rng = np.random.default_rng(14)
+    bg = th.ThermalBackground((256, 320))
+    for k in range(40):  # stills one second apart (the real Anti-UAV frames): never armed
+        bg.observe(_agc_frame(rng), dt_s=1.0)
+        assert not bg.armed and bg.fit(_agc_frame(rng)) is None
+    res = detect_thermal(_agc_frame(rng, drone_xy=(100, 100)), background=bg)
+    assert res.background_fit is None and all(c.background_fraction == 0.0 for c in res.candidates)
+    for k in range(15):
+        bg.observe(_agc_frame(rng), dt_s=1 / 30)
+    assert bg.armed
+    bg.observe(_agc_frame(rng), dt_s=0.5)  # a gap restarts the warm-up
+    assert not bg.armed
+
+
+def test_background_input_checks():
+    bg = th.ThermalBackground((8, 8))
+    img = np.zeros((8, 8), np.uint8)
+    with pytest.raises(ValueError):
+        bg.observe(np.zeros((4, 4), np.uint8), dt_s=0.1)
+    with pytest.raises(ValueError):
+        bg.observe(img, dt_s=-1.0)
+    with pytest.raises(TypeError):
+        bg.observe(img, 0.1)  # type: ignore[misc]
+    with pytest.raises(ValueError):
+        detect_thermal(np.zeros((10, 10), np.uint8), background=bg)
+    with pytest.raises(ValueError):
+        th.BackgroundParams(stride_px=2, fit_stride_px=5)
+    with pytest.raises(ValueError):
+        th.BackgroundParams(trust_s=-1.0)
+    with pytest.raises(ValueError):
+        ThermalParams(merge_gap=-1.0)
+
+
+# -- a close drone: motors and body apart under the threshold ------------------------------------
+
+def _close_drone(rng: np.random.Generator) -> np.ndarray:
+    """A drone 134 x 67 px: the body (76 x 67) and two motors (20 x 40) 3-7 px beside it."""
+    img = rng.normal(90, 4, (512, 640))
+    img[340:407, 237:313] = 200   # body
+    img[342:382, 206:226] = 250   # left motor
+    img[342:382, 320:340] = 250   # right motor
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def test_close_drones_parts_give_one_union_box():
+    rng = np.random.default_rng(15)
+    res = detect_thermal(_close_drone(rng))
+    assert len(res.boxes_xyxy_px) == 1
+    np.testing.assert_allclose(res.box_xyxy_px, (206, 340, 340, 407), atol=1.0)
+    apart = detect_thermal(_close_drone(np.random.default_rng(15)), params=ThermalParams(merge_gap=0.0))
+    assert len(apart.boxes_xyxy_px) == 3
+    # body and motor side by side are not a line of text (too tall for glyphs)
+    assert all(c.accepted for c in apart.candidates if c.area_px > 500)
+    as_text = detect_thermal(_close_drone(np.random.default_rng(15)), params=ThermalParams(text_max_height_px=100))
+    assert any(th.REJECT_TEXT_ROW in c.reasons for c in as_text.candidates)
+
+
+def test_merge_near_boxes_known_groups():
+    boxes = np.array([[0, 0, 10, 10], [12, 0, 20, 10], [40, 0, 50, 10], [100, 100, 110, 110], [22, 2, 30, 8]], float)
+    out, sc = th.merge_near_boxes(boxes, np.array([0.2, 0.9, 0.5, 0.4, 0.1]), gap=0.25, min_gap_px=2.0)
+    np.testing.assert_array_equal(out, [[0, 0, 30, 10], [40, 0, 50, 10], [100, 100, 110, 110]])
+    np.testing.assert_array_equal(sc, [0.9, 0.5, 0.4])
+    one, s1 = th.merge_near_boxes(boxes[:1], np.array([0.3]), gap=0.25)
+    assert one.shape == (1, 4) and s1.tolist() == [0.3]
+
+
+def test_a_large_blob_in_a_track_window_is_not_too_large():
+    # max_area_fraction applies to the whole frame: a window ~3x the target holds a blob > 5 % of it.
+    rng = np.random.default_rng(16)
+    img = _frame(rng, drone_xyxy=(300, 200, 356, 232))
+    roi = roi_around_box(np.array([300, 200, 356, 232]), img.shape, scale=2.0)
+    res = detect_thermal(img, roi_xyxy=roi)
+    area = (roi[2] - roi[0]) * (roi[3] - roi[1])
+    assert res.box_xyxy_px is not None and res.candidates[0].area_px > 0.05 * area
+    np.testing.assert_allclose(res.box_xyxy_px, (300, 200, 356, 232), atol=2.0)
+
+
+def _armed(rng: np.random.Generator) -> th.ThermalBackground:
+    """A background model that has learnt the plate scene for 2 s at 30 fps (no drone)."""
+    bg = th.ThermalBackground((256, 320))
+    for k in range(60):
+        bg.observe(_agc_frame(rng), dt_s=0.0 if k == 0 else 1 / 30)
+    assert bg.armed
+    return bg
+
+
+def test_drone_entering_at_the_frame_edge_is_kept_with_an_armed_model():
+    rng = np.random.default_rng(17)
+    bg = _armed(rng)
+    img = _agc_frame(rng, drone_xy=(0, 150))  # touching the frame's left edge
+    alone = detect_thermal(img)
+    assert alone.box_xyxy_px is None
+    assert [c.reasons for c in alone.candidates if c.box_xyxy_px[0] == 0] == [(th.REJECT_BORDER,)]
+    res = detect_thermal(img, background=bg)
+    np.testing.assert_allclose(res.box_xyxy_px, (0, 150, 36, 170), atol=1.0)
+    # inside a track window the window's own edge still rejects (a cut blob is partial)
+    win = detect_thermal(img, background=bg, roi_xyxy=np.array([10, 120, 120, 200]))
+    assert win.box_xyxy_px is None and any(th.REJECT_BORDER in c.reasons for c in win.candidates)
+
+
+def test_drone_in_front_of_a_warm_plate_is_cut_from_it():
+    rng = np.random.default_rng(18)
+    bg = _armed(rng)
+    img = _agc_frame(rng, drone_xy=(262, 60))  # overlaps the plate's lower right corner
+    plain = detect_thermal(img)
+    assert plain.box_xyxy_px is not None and plain.box_xyxy_px[0] == 240  # one blob: plate + drone
+    res = detect_thermal(img, background=bg)
+    assert len(res.boxes_xyxy_px) == 1
+    np.testing.assert_allclose(res.box_xyxy_px, (262, 60, 298, 80), atol=2.5)
+    assert res.candidates[[c.accepted for c in res.candidates].index(True)].background_fraction > 0.5

@@ -80,3 +80,18 @@ def test_frames_without_the_drone_give_no_overlay_box(frames):
     # The text overlay never gives a box; the few frames that keep one hold a second, real warm
     # object (a soft hot spot in 1_2_575 well below the overlay).
     assert len(with_box) <= 2, with_box
+
+
+def test_background_model_never_arms_on_stills_one_second_apart(frames):
+    # The runner's background model, fed these frames at their real spacing, stays disarmed: the
+    # detections are exactly those without it.
+    from uav_replay.pipeline.thermal import ThermalBackground
+
+    models: dict[tuple[int, int], ThermalBackground] = {}
+    for name, grey, _ in frames:
+        bg = models.setdefault(grey.shape, ThermalBackground(grey.shape))
+        res = detect_thermal(grey, params=PARAMS, background=bg)
+        plain = detect_thermal(grey, params=PARAMS)
+        assert res.background_fit is None and not bg.armed, name
+        np.testing.assert_array_equal(res.boxes_xyxy_px, plain.boxes_xyxy_px)
+        bg.observe(grey, dt_s=DT_S, exclude_xyxy_px=res.boxes_xyxy_px[:1])

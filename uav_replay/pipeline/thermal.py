@@ -15,6 +15,15 @@ after frame. :class:`StaticHeatModel` keeps, per coarse cell, how persistently i
 the threshold over the last seconds; the caller feeds it once per frame and passes it to
 :func:`detect_thermal`, which rejects blobs lying mostly on persistently hot cells.
 
+On long recordings a thresholded history has two faults: a fixture kept below the threshold while
+the hotter drone drives the camera's automatic gain control (AGC) is never learnt and looks new
+when the drone leaves and the AGC rescales; and a hovering drone is learnt like a fixture.
+:class:`ThermalBackground` models the grey levels instead: each frame's gain and offset against
+the background are fitted robustly on a sparse grid (undoing the AGC) before comparing, it learns
+slowly, never under the boxes the caller excludes (the confirmed track's), and only counts after
+a warm-up of consecutive video-rate frames (a sequence of stills one second apart never arms it).
+Blobs that are mostly background in that model are rejected (``REJECT_BACKGROUND``).
+
 Pixel coordinates: origin at the top-left corner, boxes ``[x1, y1, x2, y2]`` px with ``x2``/``y2``
 exclusive (a one-pixel blob at column 3 spans ``x1 = 3, x2 = 4``).
 """
@@ -38,6 +47,7 @@ REJECT_TEXT_ROW = "text_row"
 REJECT_EXCLUDED = "excluded_zone"
 REJECT_FG_FRACTION = "foreground_fraction"
 REJECT_STATIC = "static_heat"
+REJECT_BACKGROUND = "background"
 
 
 @dataclass(frozen=True, slots=True)
@@ -81,6 +91,19 @@ class ThermalParams:
     :param grow_max_fg_fraction: ... only when at most this fraction of the frame is above the floor.
     :param max_static_fraction: with a :class:`StaticHeatModel`, a blob whose sampled pixels are
         more than this fraction on static cells is rejected (``REJECT_STATIC``).
+    :param max_background_fraction: with an armed :class:`ThermalBackground`, a blob whose sampled
+        pixels are more than this fraction background-like is rejected (``REJECT_BACKGROUND``).
+    :param max_border_background_fraction: with an armed :class:`ThermalBackground`, a blob touching
+        the frame's border (not only the window's) is kept when at most this fraction of it is
+        background: a drone entering or leaving the view, not a warm region at the image edge.
+        A blob mostly background but with a new part (a drone in front of a fixture) is cut to the
+        box of its new part (:meth:`ThermalBackground.novel_box`).
+    :param text_max_height_px: only blobs at most this tall (px) count as glyphs in the text-row
+        test (overlay text is 8-20 px tall on 640 x 512 frames; a close drone's motor beside its
+        body is not a line of text).
+    :param merge_gap: accepted blobs closer than ``merge_gap`` times the larger one's smaller side
+        (and at least ``closing_px``) in both x and y are one target: a close drone's motors and
+        body separate under the threshold. Their union box is reported (0 disables).
     """
 
     closing_px: int = 5
@@ -106,11 +129,18 @@ class ThermalParams:
     max_static_fraction: float = 0.5
     grow: bool = True
     grow_max_fg_fraction: float = 0.05
+    max_background_fraction: float = 0.5
+    max_border_background_fraction: float = 0.1
+    text_max_height_px: int = 22
+    merge_gap: float = 0.25
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.core_weight <= 1.0 or not 0.0 <= self.max_static_fraction <= 1.0:
-            raise ValueError(f"expected core_weight and max_static_fraction in [0, 1], found "
-                             f"{self.core_weight}, {self.max_static_fraction}")
+        if not 0.0 <= self.core_weight <= 1.0 or not 0.0 <= self.max_static_fraction <= 1.0 \
+                or not 0.0 <= self.max_background_fraction <= 1.0:
+            raise ValueError(f"expected core_weight, max_static_fraction and max_background_fraction in [0, 1], "
+                             f"found {self.core_weight}, {self.max_static_fraction}, {self.max_background_fraction}")
+        if self.merge_gap < 0:
+            raise ValueError(f"expected merge_gap >= 0, found {self.merge_gap}")
         if self.closing_px < 0 or self.min_area_px < 1 or self.max_area_px < self.min_area_px:
             raise ValueError(f"expected closing_px >= 0 and 1 <= min_area_px <= max_area_px, found "
                              f"{self.closing_px}, {self.min_area_px}, {self.max_area_px}")
@@ -129,6 +159,8 @@ class BlobCandidate:
     :param core: hot-core measure in [0, 1] (see ``ThermalParams.core_weight``); nan when skipped.
     :param static_fraction: fraction of the blob's sampled pixels on static cells of the
         :class:`StaticHeatModel` (0 without a model; nan when skipped).
+    :param background_fraction: fraction of the blob's sampled pixels that look like the
+        :class:`ThermalBackground` (0 without an armed model; nan when skipped).
     """
 
     box_xyxy_px: np.ndarray
@@ -142,6 +174,7 @@ class BlobCandidate:
     reasons: tuple[str, ...]
     core: float = float("nan")
     static_fraction: float = 0.0
+    background_fraction: float = 0.0
 
     @property
     def accepted(self) -> bool:
@@ -160,7 +193,10 @@ class ThermalResult:
         before and after closing (above ``grow_threshold`` when it is set).
     :param roi_xyxy_px: the searched area ``(4,)`` int, full frame when no ROI was given.
     :param candidates: every component of at least 2 px, with stats and rejection reasons.
-    :param boxes_xyxy_px / scores: ``(K, 4)`` / ``(K,)`` accepted boxes (full-image px), best first.
+    :param boxes_xyxy_px / scores: ``(K, 4)`` / ``(K,)`` accepted boxes (full-image px), best first;
+        accepted blobs within ``ThermalParams.merge_gap`` of each other give one union box.
+    :param background_fit: the frame's AGC fit against the :class:`ThermalBackground`, or None
+        when no armed model was given.
     :param box_xyxy_px / score: the best accepted box, or None / 0.0 when the frame has no target.
     """
 
@@ -178,6 +214,7 @@ class ThermalResult:
     score: float
     frame_rejection: str | None
     grow_threshold: int | None = None
+    background_fit: "BackgroundFit | None" = None
 
 
 def yen_threshold(histogram: np.ndarray) -> int:
@@ -310,8 +347,280 @@ class StaticHeatModel:
         return self._hot >= self.params.static_level
 
 
-def _text_row_counts(boxes: np.ndarray) -> np.ndarray:
-    """For each box, how many other boxes of similar height sit beside it on the same line."""
+@dataclass(frozen=True, slots=True)
+class BackgroundParams:
+    """Tuning of :class:`ThermalBackground`.
+
+    :param stride_px: model resolution: every ``stride_px``-th row and column (px).
+    :param fit_stride_px: the gain/offset fit samples every ``fit_stride_px``-th row and column
+        (px; a multiple of ``stride_px``).
+    :param tau_s: time constant of learning a brighter (warmer) background (s): slow, so a target
+        that stops untracked stays foreground for several ``tau_s``.
+    :param tau_down_s: time constant of learning a darker background (s): fast, so where a warm
+        target was when the model started is forgotten soon after it moves away.
+    :param trust_s: a cell is trusted (can make a blob background) once it has been learnt, i.e.
+        observed outside the excluded boxes, for this long since the (re)start (s): what sat under
+        the track from the start is never background.
+    :param warmup_frames: consecutive observed frames at video rate before the model is armed.
+    :param max_gap_s: a gap longer than this between observed frames (s) restarts the model: the
+        background is re-learnt from the next frame and the warm-up starts again.
+    :param min_delta: a pixel is foreground when its normalised grey is at least this much above
+        the background's (grey levels) ...
+    :param noise_k: ... and at least ``noise_k`` times the fit's robust residual sigma.
+    :param exclude_grow: excluded boxes grow by this fraction of their size on each side, plus
+        ``exclude_margin_px``.
+    """
+
+    stride_px: int = 4
+    fit_stride_px: int = 16
+    tau_s: float = 5.0
+    tau_down_s: float = 0.5
+    trust_s: float = 1.0
+    warmup_frames: int = 15
+    max_gap_s: float = 0.2
+    min_delta: float = 12.0
+    noise_k: float = 5.0
+    exclude_grow: float = 0.25
+    exclude_margin_px: int = 4
+
+    def __post_init__(self) -> None:
+        if self.stride_px < 1 or self.fit_stride_px < self.stride_px or self.fit_stride_px % self.stride_px:
+            raise ValueError(f"expected stride_px >= 1 and fit_stride_px a multiple of it, found "
+                             f"{self.stride_px}, {self.fit_stride_px}")
+        if not (self.tau_s > 0 and self.tau_down_s > 0 and self.trust_s >= 0 and self.warmup_frames >= 1
+                and self.max_gap_s > 0):
+            raise ValueError(f"expected tau_s, tau_down_s > 0, trust_s >= 0, warmup_frames >= 1, max_gap_s > 0, "
+                             f"found {self.tau_s}, {self.tau_down_s}, {self.trust_s}, {self.warmup_frames}, "
+                             f"{self.max_gap_s}")
+
+
+@dataclass(frozen=True, slots=True)
+class BackgroundFit:
+    """One frame against the background: ``frame ~ gain * background + offset`` (grey levels).
+
+    :param sigma: robust (MAD) residual std of the fit (grey levels of the background).
+    :param delta: foreground margin above the background in its grey levels
+        (``max(min_delta, noise_k * sigma)``).
+    :param samples: grid samples the fit used (unsaturated inliers).
+    """
+
+    gain: float
+    offset: float
+    sigma: float
+    delta: float
+    samples: int
+
+
+class ThermalBackground:
+    """Grey-level background of a fixed thermal camera, normalised for the AGC, learnt slowly.
+
+    Per cell (every ``stride_px``-th pixel) it keeps the background grey level ``B`` in the units
+    of the frames it learnt from. Each new frame is first mapped onto ``B``: ``gain`` and
+    ``offset`` are fitted by least squares on a sparse grid, re-fitted once on the inliers (the
+    target and saturated pixels drop out), so an AGC rescale moves nothing. ``B`` then follows the
+    normalised frame (plain mean over the first frames, then time constants ``tau_s`` upwards and
+    ``tau_down_s`` downwards), except inside the excluded boxes: a tracked target that hovers
+    never becomes background. A blob pixel is background-like when its cell is trusted and its
+    normalised grey is less than ``delta`` above ``B`` (or ``B`` is saturated).
+
+    Call :meth:`observe` once per frame *after* detecting in it, with the confirmed track's box.
+    """
+
+    def __init__(self, shape_px: tuple[int, int], *, params: BackgroundParams = BackgroundParams()) -> None:
+        """:param shape_px: ``(H, W)`` of the frames that will be observed."""
+        self.params = params
+        self.shape_px = (int(shape_px[0]), int(shape_px[1]))
+        s = params.stride_px
+        self._grid = ((self.shape_px[0] + s - 1) // s, (self.shape_px[1] + s - 1) // s)
+        self._bg = np.zeros(self._grid, np.float32)
+        self._excluded_s = np.zeros(self._grid, np.float32)  # time each cell spent excluded (s)
+        self._seen_s = 0.0  # time learnt since the (re)start (s)
+        self._n = 0  # frames learnt since the (re)start
+        self._run = 0  # consecutive frames at video rate
+
+    @property
+    def armed(self) -> bool:
+        """True once ``warmup_frames`` consecutive frames at video rate were observed."""
+        return self._run >= self.params.warmup_frames
+
+    @property
+    def background(self) -> np.ndarray:
+        """``(ceil(H / s), ceil(W / s))`` float32 background grey levels (a copy)."""
+        return self._bg.copy()
+
+    @property
+    def trusted(self) -> np.ndarray:
+        """``(ceil(H / s), ceil(W / s))`` bool cells that can make a blob background."""
+        return self._trusted(slice(None), slice(None))
+
+    def _trusted(self, rows: slice, cols: slice) -> np.ndarray:
+        return (np.float32(self._seen_s) - self._excluded_s[rows, cols]) >= np.float32(self.params.trust_s)
+
+    def _check(self, image_u8: np.ndarray) -> np.ndarray:
+        img = np.asarray(image_u8)
+        if img.ndim == 3:
+            img = img[..., 0]
+        if img.shape != self.shape_px:
+            raise ValueError(f"expected a frame of shape {self.shape_px}, found {img.shape}")
+        return img
+
+    def _fit(self, img: np.ndarray) -> BackgroundFit:
+        p = self.params
+        g, k = p.fit_stride_px, p.fit_stride_px // p.stride_px
+        f = img[::g, ::g].reshape(-1).astype(np.float32)
+        b = self._bg[::k, ::k].reshape(-1)  # ceil(ceil(H / s) / k) == ceil(H / g): the same points
+        ok = (f > 1) & (f < 254) & (b > 1) & (b < 254)
+        f, b = f[ok], b[ok]
+        fb, bb = f, b
+        gain, offset, sigma = 1.0, 0.0, 0.0
+        for it in range(2):  # least squares, then again on its inliers (target, clipped pixels out)
+            n = fb.size
+            if n < 16:
+                break
+            mb, mf = float(bb.sum()) / n, float(fb.sum()) / n
+            db = bb - np.float32(mb)
+            vb = float(db @ db) / n
+            if vb < 4.0:  # a flat background: the gain is undetermined, only the offset moves
+                gain, offset = 1.0, mf - mb
+            else:
+                gain = min(max(float(db @ fb) / n / vb, 0.2), 5.0)
+                offset = mf - gain * mb
+            r = np.abs(f - (np.float32(gain) * b + np.float32(offset)))  # over every usable sample
+            sigma = 1.4826 * float(np.partition(r, r.size // 2)[r.size // 2]) + 1e-3
+            keep = r <= max(3.0 * sigma, 2.0)
+            fb, bb = f[keep], b[keep]
+        sigma /= gain
+        return BackgroundFit(gain, offset, sigma, max(p.min_delta, p.noise_k * sigma), int(fb.size))
+
+    def fit(self, image_u8: np.ndarray) -> BackgroundFit | None:
+        """The frame's gain/offset against the background, or None while the model is not armed."""
+        img = self._check(image_u8)
+        if not self.armed:
+            return None
+        return self._fit(img)
+
+    def background_fraction(self, image_u8: np.ndarray, fit: BackgroundFit, blob: np.ndarray,
+                            x0_px: int, y0_px: int) -> float:
+        """Share of a blob's sampled pixels that look like the background (0 when none is sampled).
+
+        :param blob: ``(h, w)`` bool blob mask whose top-left pixel is ``(x0_px, y0_px)`` in the frame.
+        """
+        s = self.params.stride_px
+        jx0, iy0 = -(-x0_px // s), -(-y0_px // s)
+        sb = blob[iy0 * s - y0_px::s, jx0 * s - x0_px::s]
+        n = int(sb.sum())
+        if not n:
+            return 0.0
+        h, w = sb.shape
+        img = np.asarray(image_u8)
+        if img.ndim == 3:
+            img = img[..., 0]
+        f = img[iy0 * s:(iy0 + h) * s:s, jx0 * s:(jx0 + w) * s:s].astype(np.float32)
+        bg = self._bg[iy0:iy0 + h, jx0:jx0 + w]
+        fn = (f - np.float32(fit.offset)) / np.float32(fit.gain)
+        like = ((fn - bg) < fit.delta) | (bg >= 253.0)
+        like &= self._trusted(slice(iy0, iy0 + h), slice(jx0, jx0 + w))
+        return float((like & sb).sum()) / n
+
+    def novel_box(self, image_u8: np.ndarray, fit: BackgroundFit, blob: np.ndarray, x0_px: int, y0_px: int,
+                  *, min_samples: int = 4) -> np.ndarray | None:
+        """``(4,)`` box (px) of a blob's sampled pixels that are *not* background, or None when fewer
+        than ``min_samples`` are: the target's part of a blob it forms with a warm fixture behind it.
+
+        Same arguments as :meth:`background_fraction`; the box is grown by half a cell and clipped
+        to the blob's box.
+        """
+        s = self.params.stride_px
+        jx0, iy0 = -(-x0_px // s), -(-y0_px // s)
+        sb = blob[iy0 * s - y0_px::s, jx0 * s - x0_px::s]
+        h, w = sb.shape
+        if not sb.any():
+            return None
+        img = np.asarray(image_u8)
+        if img.ndim == 3:
+            img = img[..., 0]
+        f = img[iy0 * s:(iy0 + h) * s:s, jx0 * s:(jx0 + w) * s:s].astype(np.float32)
+        bg = self._bg[iy0:iy0 + h, jx0:jx0 + w]
+        fn = (f - np.float32(fit.offset)) / np.float32(fit.gain)
+        like = ((fn - bg) < fit.delta) | (bg >= 253.0)
+        like &= self._trusted(slice(iy0, iy0 + h), slice(jx0, jx0 + w))
+        ys, xs = np.nonzero(sb & ~like)
+        if len(ys) < min_samples:
+            return None
+        half = s / 2.0
+        bh, bw = blob.shape
+        x1 = max((jx0 + xs.min()) * s - half, x0_px)
+        y1 = max((iy0 + ys.min()) * s - half, y0_px)
+        x2 = min((jx0 + xs.max()) * s + 1 + half, x0_px + bw)
+        y2 = min((iy0 + ys.max()) * s + 1 + half, y0_px + bh)
+        return np.array([x1, y1, x2, y2], np.float64)
+
+    def observe(self, image_u8: np.ndarray, *, dt_s: float, exclude_xyxy_px: np.ndarray | None = None,
+                fit: BackgroundFit | None = None) -> None:
+        """Learn one frame.
+
+        :param image_u8: ``(H, W)`` uint8 frame.
+        :param dt_s: time since the previously observed frame (s; ignored for the first).
+        :param exclude_xyxy_px: ``(K, 4)`` ``[x1, y1, x2, y2]`` px boxes not to learn (the
+            confirmed track's), grown by ``exclude_grow`` and ``exclude_margin_px``; None = none.
+        :param fit: this frame's fit against the current background when already computed
+            (``ThermalResult.background_fit``); None = fit here.
+        """
+        img = self._check(image_u8)
+        if dt_s < 0 or not np.isfinite(dt_s):
+            raise ValueError(f"expected dt_s >= 0, found {dt_s}")
+        p = self.params
+        s = p.stride_px
+        f = img[::s, ::s]
+        if self._n > 0 and dt_s > p.max_gap_s:  # a gap: the scene and the AGC may have changed
+            self._n = self._run = 0
+        if self._n == 0:
+            self._bg[:] = f
+            self._excluded_s[:] = 0.0
+            self._seen_s = 0.0
+            self._n, self._run = 1, 1
+            return
+        if fit is None:
+            fit = self._fit(img)
+        self._n += 1
+        self._run += 1
+        up = max(1.0 / self._n, 1.0 - float(np.exp(-dt_s / p.tau_s)))
+        down = max(1.0 / self._n, 1.0 - float(np.exp(-dt_s / p.tau_down_s)))
+        # Cells under the excluded boxes (grown; their union) are not learnt.
+        kept = []
+        if exclude_xyxy_px is not None:
+            for x1, y1, x2, y2 in np.asarray(exclude_xyxy_px, np.float64).reshape(-1, 4):
+                gx, gy = p.exclude_grow * (x2 - x1) + p.exclude_margin_px, p.exclude_grow * (y2 - y1) + p.exclude_margin_px
+                c1, r1 = max(int(np.floor((x1 - gx) / s)), 0), max(int(np.floor((y1 - gy) / s)), 0)
+                c2 = min(int(np.ceil((x2 + gx) / s)), self._grid[1])
+                r2 = min(int(np.ceil((y2 + gy) / s)), self._grid[0])
+                if c2 > c1 and r2 > r1:
+                    kept.append((r1, r2, c1, c2))
+        fn = f.astype(np.float32)
+        fn *= np.float32(1.0 / fit.gain)
+        fn += np.float32(-fit.offset / fit.gain)  # the frame in the background's grey levels
+        darker = cv2.compare(fn, self._bg, cv2.CMP_LT)
+        brighter = cv2.bitwise_not(darker)
+        if kept:
+            k = np.asarray(kept)
+            R1, R2, C1, C2 = int(k[:, 0].min()), int(k[:, 1].max()), int(k[:, 2].min()), int(k[:, 3].max())
+            union = np.zeros((R2 - R1, C2 - C1), bool)
+            for r1, r2, c1, c2 in kept:
+                union[r1 - R1:r2 - R1, c1 - C1:c2 - C1] = True
+            region = (slice(R1, R2), slice(C1, C2))
+            darker[region][union] = 0
+            brighter[region][union] = 0
+            self._excluded_s[region][union] += np.float32(dt_s)
+        cv2.accumulateWeighted(fn, self._bg, down, mask=darker)
+        cv2.accumulateWeighted(fn, self._bg, up, mask=brighter)
+        self._seen_s += float(dt_s)
+
+
+def _text_row_counts(boxes: np.ndarray, max_height_px: float = np.inf) -> np.ndarray:
+    """For each box, how many other boxes of similar height sit beside it on the same line.
+
+    Only boxes at most ``max_height_px`` tall are glyphs (count and are counted).
+    """
     n = len(boxes)
     if n < 2:
         return np.zeros(n, np.int64)
@@ -322,7 +631,7 @@ def _text_row_counts(boxes: np.ndarray) -> np.ndarray:
     similar = (np.minimum(hi, hj) / np.maximum(np.maximum(hi, hj), 1)) > 0.55
     gap = np.maximum(boxes[None, :, 0] - boxes[:, None, 2], boxes[:, None, 0] - boxes[None, :, 2])
     near = gap < 1.5 * np.maximum(hi, hj)
-    m = same_line & similar & near & (np.minimum(hi, hj) >= 5)
+    m = same_line & similar & near & (np.minimum(hi, hj) >= 5) & (np.maximum(hi, hj) <= max_height_px)
     np.fill_diagonal(m, False)
     counts = m.sum(axis=1)
     # Punctuation (dots, hyphens, colons) on a text line: smaller than the line's glyphs, inside
@@ -330,13 +639,14 @@ def _text_row_counts(boxes: np.ndarray) -> np.ndarray:
     line = counts > 0
     inside = ((boxes[:, None, 1] >= boxes[None, :, 1] - 0.2 * hj)
               & (boxes[:, None, 3] <= boxes[None, :, 3] + 0.2 * hj) & (hi < hj))
-    punct = inside & (gap < hj) & line[None, :]
+    punct = inside & (gap < hj) & line[None, :] & (hi <= max_height_px)
     np.fill_diagonal(punct, False)
     return counts + punct.sum(axis=1)
 
 
 def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParams(),
-                   roi_xyxy: np.ndarray | None = None, static: StaticHeatModel | None = None) -> ThermalResult:
+                   roi_xyxy: np.ndarray | None = None, static: StaticHeatModel | None = None,
+                   background: ThermalBackground | None = None) -> ThermalResult:
     """Detect the drone in one thermal frame.
 
     :param image_u8: ``(H, W)`` uint8 grey frame (a 3-channel grey frame is accepted and its first
@@ -347,6 +657,8 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
         always comes from the whole frame).
     :param static: the recording's :class:`StaticHeatModel` (fed with the previous frames), or
         None: then no blob is rejected as static heat.
+    :param background: the recording's :class:`ThermalBackground` (fed with the previous frames),
+        or None; while it is not armed no blob is rejected as background.
     :returns: a :class:`ThermalResult`; ``box_xyxy_px`` is None when no blob passes the checks.
     """
     img = np.asarray(image_u8)
@@ -357,6 +669,8 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
     H, W = img.shape
     if static is not None and static.shape_px != (H, W):
         raise ValueError(f"expected a static model of shape {(H, W)}, found {static.shape_px}")
+    if background is not None and background.shape_px != (H, W):
+        raise ValueError(f"expected a background model of shape {(H, W)}, found {background.shape_px}")
     if roi_xyxy is None:
         roi = np.array([0, 0, W, H], np.int64)
     else:
@@ -398,12 +712,13 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
     else:
         mask = raw
     empty4 = np.zeros((0, 4), np.float64)
+    bg_fit = background.fit(img) if background is not None else None
 
     def result(cands: tuple[BlobCandidate, ...], boxes: np.ndarray, scores: np.ndarray,
                rejection: str | None) -> ThermalResult:
         best = boxes[0].copy() if len(boxes) else None
         return ThermalResult(hist, thr, yen, fg_fraction, raw, mask, roi, cands, boxes, scores,
-                             best, float(scores[0]) if len(scores) else 0.0, rejection, low)
+                             best, float(scores[0]) if len(scores) else 0.0, rejection, low, bg_fit)
 
     if fg_fraction > params.max_fg_fraction:
         return result((), empty4, np.zeros(0), REJECT_FG_FRACTION)
@@ -432,9 +747,10 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
         comp_ref.extend((lab_img, y0, x0, int(k) + 1) for k in keep_p)
     st = np.concatenate(comp_stats) if comp_stats else np.zeros((0, 5), np.int32)
     boxes_local = np.stack([st[:, 0], st[:, 1], st[:, 0] + st[:, 2], st[:, 1] + st[:, 3]], 1).astype(np.float64)
-    rows = _text_row_counts(boxes_local)
+    rows = _text_row_counts(boxes_local, params.text_max_height_px)
     sh, sw = sub.shape
-    max_area = min(params.max_area_px, params.max_area_fraction * sub.size)
+    # A fraction of the whole frame: a window around the track is ~3x the target's size.
+    max_area = min(params.max_area_px, params.max_area_fraction * H * W)
     cands: list[BlobCandidate] = []
     acc_boxes: list[np.ndarray] = []
     acc_scores: list[float] = []
@@ -450,13 +766,18 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
         if area > max_area:
             reasons.append(REJECT_AREA_LARGE)
         if reasons:  # cheap rejections: skip the pixel statistics
-            cands.append(BlobCandidate(box, area, fill, aspect, nan, nan, int(rows[i]), 0.0, tuple(reasons), nan, nan))
+            cands.append(BlobCandidate(box, area, fill, aspect, nan, nan, int(rows[i]), 0.0, tuple(reasons), nan, nan,
+                                       nan))
             continue
         if fill < params.min_fill:
             reasons.append(REJECT_FILL)
         if aspect > params.max_aspect:
             reasons.append(REJECT_ASPECT)
-        if params.reject_border and (x <= 0 or y <= 0 or x + w >= sw or y + h >= sh):
+        at_border = params.reject_border and (x <= 0 or y <= 0 or x + w >= sw or y + h >= sh)
+        # ... only the frame's own border (not a window's edge inside it) can be forgiven below.
+        at_frame_border_only = at_border and not (
+            (x <= 0 < ox) or (y <= 0 < oy) or (x + w >= sw and ox + sw < W) or (y + h >= sh and oy + sh < H))
+        if at_border:
             reasons.append(REJECT_BORDER)
         if rows[i] >= params.text_row_min:
             reasons.append(REJECT_TEXT_ROW)
@@ -492,6 +813,17 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
                 static_fraction = float((cs & sb).sum()) / n_s
             if static_fraction > params.max_static_fraction:
                 reasons.append(REJECT_STATIC)
+        background_fraction = 0.0
+        if bg_fit is not None:
+            background_fraction = background.background_fraction(img, bg_fit, blob, x + ox, y + oy)
+            if background_fraction > params.max_background_fraction:
+                part = background.novel_box(img, bg_fit, blob, x + ox, y + oy)
+                if part is not None and min(part[2] - part[0], part[3] - part[1]) >= params.min_side_px:
+                    box = part  # a target in front of a fixture: keep the part that is new
+                else:
+                    reasons.append(REJECT_BACKGROUND)
+            elif at_frame_border_only and background_fraction <= params.max_border_background_fraction:
+                reasons.remove(REJECT_BORDER)  # a new object entering the view, not a warm edge region
         raw_blob = np.pad((raw[y:y + h, x:x + w] > 0) & blob, 1).view(np.uint8)
         stroke = float(cv2.distanceTransform(raw_blob, cv2.DIST_L2, 3).max())
         if area >= params.stroke_min_area_px and stroke <= params.stroke_max_px:
@@ -503,11 +835,49 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
             acc_boxes.append(box)
             acc_scores.append(score)
         cands.append(BlobCandidate(box, area, fill, aspect, contrast, stroke, int(rows[i]), score, tuple(reasons),
-                                   core, static_fraction))
+                                   core, static_fraction, background_fraction))
     if not acc_boxes:
         return result(tuple(cands), empty4, np.zeros(0), None)
-    order = np.argsort(-np.asarray(acc_scores), kind="stable")
-    return result(tuple(cands), np.asarray(acc_boxes)[order], np.asarray(acc_scores)[order], None)
+    boxes_a, scores_a = np.asarray(acc_boxes), np.asarray(acc_scores)
+    if params.merge_gap > 0 and len(boxes_a) > 1:
+        boxes_a, scores_a = merge_near_boxes(boxes_a, scores_a, gap=params.merge_gap, min_gap_px=params.closing_px)
+    order = np.argsort(-scores_a, kind="stable")
+    return result(tuple(cands), boxes_a[order], scores_a[order], None)
+
+
+def merge_near_boxes(boxes_xyxy_px: np.ndarray, scores: np.ndarray, *, gap: float,
+                     min_gap_px: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Union of boxes that are near each other (transitively): the parts of one close target.
+
+    Two boxes are near when the empty space between them is at most ``max(min_gap_px, gap * s)``
+    in x and in y, ``s`` the larger of their smaller sides (px).
+
+    :param boxes_xyxy_px: ``(N, 4)`` ``[x1, y1, x2, y2]`` px. :param scores: ``(N,)``.
+    :returns: ``(M, 4)`` union boxes and ``(M,)`` their best scores, ``M <= N``, in the order of
+        each group's first box.
+    """
+    b = np.asarray(boxes_xyxy_px, np.float64).reshape(-1, 4)
+    sc = np.asarray(scores, np.float64).reshape(-1)
+    n = len(b)
+    if n < 2:
+        return b.copy(), sc.copy()
+    side = np.minimum(b[:, 2] - b[:, 0], b[:, 3] - b[:, 1])
+    lim = np.maximum(min_gap_px, gap * np.maximum(side[:, None], side[None, :]))
+    gx = np.maximum(b[None, :, 0] - b[:, None, 2], b[:, None, 0] - b[None, :, 2])
+    gy = np.maximum(b[None, :, 1] - b[:, None, 3], b[:, None, 1] - b[None, :, 3])
+    near = (gx <= lim) & (gy <= lim)
+    group = np.arange(n)
+    for _ in range(n):  # label propagation: each box takes the smallest label of its neighbours
+        new = np.where(near, group[None, :], n).min(axis=1)
+        new = np.minimum(new, group)
+        if np.array_equal(new, group):
+            break
+        group = new
+    labels = list(dict.fromkeys(group.tolist()))
+    out_b = np.array([[b[group == g, 0].min(), b[group == g, 1].min(), b[group == g, 2].max(), b[group == g, 3].max()]
+                      for g in labels])
+    out_s = np.array([sc[group == g].max() for g in labels])
+    return out_b, out_s
 
 
 def _close_occupied(raw: np.ndarray, size_px: int, *, max_pieces: int = 16) -> np.ndarray:

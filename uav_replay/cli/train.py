@@ -1,0 +1,129 @@
+"""``uav-replay train``: train the RGB detector from recordings and/or labelled image folders.
+
+Labels come from :mod:`uav_replay.replay.labels` (VICON projected for recordings; YOLO or VOC
+for folders); the loop is :func:`uav_replay.pipeline.rgb_train.train_detector`. The weights are
+written atomically (temporary file + rename); a checkpoint ``WEIGHTS.pt.checkpoint`` is kept
+every ``--checkpoint-every`` steps while training and removed at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import time
+from pathlib import Path
+
+from uav_replay.errors import OutputExistsError, UsageError
+
+log = logging.getLogger("uav_replay")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    from uav_replay.pipeline.rgb_train import TrainParams
+
+    d = TrainParams()
+    p = subparsers.add_parser("train", help="train the RGB drone detector",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("inputs", nargs="+", metavar="RECORDING_OR_FOLDER",
+                   help=".mcap recordings (labels from VICON) or folders of YOLO/VOC-labelled images")
+    p.add_argument("-o", "--output", required=True, type=Path, help="weights file to write (.pt)")
+    p.add_argument("--steps", type=int, default=d.steps, help=f"optimiser steps (default {d.steps})")
+    p.add_argument("--seed", type=int, default=d.seed, help=f"random seed (default {d.seed})")
+    p.add_argument("--batch", type=int, default=d.batch_size, help=f"patches per step (default {d.batch_size})")
+    p.add_argument("--lr", type=float, default=d.lr, help=f"peak learning rate (default {d.lr})")
+    p.add_argument("--every-n", type=int, default=3, help="use every n-th camera frame of a recording (default 3)")
+    p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
+                   help="auto: CUDA when available, else CPU")
+    p.add_argument("--checkpoint-every", type=int, default=250, metavar="N",
+                   help="write WEIGHTS.checkpoint every N steps (0: never; default 250)")
+    p.add_argument("--force", action="store_true", help="overwrite the output file")
+    p.set_defaults(func=run)
+
+
+def _save(payload: dict, path: Path) -> None:
+    import torch
+
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        torch.save(payload, tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    from dataclasses import asdict
+
+    import numpy as np
+    from tqdm import tqdm
+
+    from uav_replay.pipeline.rgb import RgbArch, make_weights_payload
+    from uav_replay.pipeline.rgb_train import TrainParams, train_detector
+    from uav_replay.replay.labels import LabelParams, iter_labels
+
+    out: Path = args.output
+    if out.exists() and not args.force:
+        raise OutputExistsError(f"{out} exists; pass --force to overwrite it")
+    if args.steps < 1 or args.batch < 1 or args.every_n < 1:
+        raise UsageError(f"expected --steps, --batch and --every-n >= 1, found {args.steps}, {args.batch}, {args.every_n}")
+    for p in args.inputs:
+        if not Path(p).exists():
+            raise UsageError(f"expected a recording or a folder at {p}, found nothing")
+    out.parent.mkdir(parents=True, exist_ok=True)
+
+    import torch
+
+    device = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
+    if device == "cuda" and not torch.cuda.is_available():
+        raise UsageError("expected a CUDA device for --device cuda, found none")
+
+    t_start = time.monotonic()
+    samples = []
+    with tqdm(desc="labels", unit="frame", dynamic_ncols=True) as bar:
+        for fr in iter_labels(args.inputs, params=LabelParams(every_n=args.every_n)):
+            samples.append(fr.to_sample())
+            bar.update(1)
+    n_pos = sum(len(s.boxes_xyxy_px) > 0 for s in samples)
+    n_dark = sum(s.dark for s in samples)
+    mb = sum(len(s.image) for s in samples if isinstance(s.image, bytes)) / 1e6
+    print(f"{len(samples)} labelled frames: {n_pos} with the drone, {len(samples) - n_pos} negatives "
+          f"({n_dark} dark), {mb:.0f} MB encoded")
+    if n_pos == 0:
+        raise UsageError(f"expected labelled frames with the drone in {', '.join(map(str, args.inputs))}, found none")
+
+    params = TrainParams(steps=args.steps, batch_size=args.batch, lr=args.lr, seed=args.seed)
+    arch = RgbArch()
+    ckpt = out.with_name(out.name + ".checkpoint")
+    bar = tqdm(total=params.steps, desc=f"train ({device})", unit="step", dynamic_ncols=True)
+    recent: list[float] = []
+    t_train = time.monotonic()
+
+    def info(step: int) -> dict:
+        return {"steps_done": step, "seed": params.seed, "train_params": asdict(params), "device": device,
+                "inputs": [Path(p).name for p in args.inputs], "every_n": args.every_n,
+                "n_samples": len(samples), "n_positive": n_pos, "n_dark": n_dark,
+                "train_s": round(time.monotonic() - t_train, 1), "torch": str(torch.__version__)}
+
+    def progress(step: int, losses: dict, model) -> None:
+        recent.append(losses["loss"])
+        del recent[:-50]
+        bar.update(1)
+        if step % 10 == 0 or step == params.steps - 1:
+            bar.set_postfix(loss=f"{np.mean(recent):.3f}")
+        if args.checkpoint_every and (step + 1) % args.checkpoint_every == 0 and step + 1 < params.steps:
+            _save(make_weights_payload(arch, model.state_dict(), info(step + 1)), ckpt)
+
+    try:
+        result = train_detector(samples, params=params, arch=arch, device=device, progress=progress)
+    finally:
+        bar.close()
+    meta = info(params.steps)
+    meta["final_loss"] = float(np.mean(result.losses[-50:]))
+    _save(make_weights_payload(arch, result.state_dict, meta), out)
+    ckpt.unlink(missing_ok=True)
+    total = time.monotonic() - t_start
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB): {params.steps} steps x {params.batch_size} on {device} "
+          f"in {total / 60:.1f} min ({meta['train_s'] / params.steps:.2f} s/step), "
+          f"loss {result.losses[0]:.3f} -> {meta['final_loss']:.3f}")
+    return 0
