@@ -122,8 +122,8 @@ FLAT_KEYS: dict[str, Callable[[Any, RunParams, str], RunParams]] = {
     "end_s": _window("end_s"),
 }
 # Tables that override fields of a nested params dataclass, e.g. ``[set.thermal] min_contrast = 8``.
-TABLE_KEYS = ("thermal", "thermal_static", "lidar", "modality", "localize", "fusion", "tracker_rgb",
-              "tracker_thermal", "drone")
+TABLE_KEYS = ("thermal", "thermal_static", "thermal_background", "lidar", "modality", "localize", "fusion",
+              "tracker_rgb", "tracker_thermal", "drone")
 
 
 def _convert_like(cur: Any, v: Any, where: str) -> Any:
