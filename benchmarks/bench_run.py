@@ -3,7 +3,13 @@
 ``rerun mcap convert`` (the Rust converter, same run), the sink's share of wall time, .rrd size vs
 image bytes, and peak RSS against recording length.
 
-    .venv/bin/python benchmarks/bench_run.py [--duration 60] [--rss-durations 10,60,300]
+    .venv/bin/python benchmarks/bench_run.py [--duration 60] [--rss-durations 10,60,300] [--weights FILE]
+
+``realtime_factor`` is recording seconds / wall seconds of the whole ``run`` process (start-up,
+check, clock fit, replay, .rrd, report and its PNG plots), what a user waits for;
+``realtime_factor_replay`` leaves out the process start-up and the report (``report.json``'s own
+figure). ``peak_rss_mb`` of each mode is that process's own peak (``wait4``). The RGB mode needs
+detector weights: ``--weights`` (default: the shipped file, else the RGB mode is skipped).
 
 Writes ``benchmarks/results/run.json``. Recordings are simulated under ``/tmp`` on first use
 (``--keep`` reuses them). Every figure of one JSON comes from one invocation, so ratios are
@@ -15,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -40,27 +45,20 @@ def simulate(path: Path, duration: float, *, seed: int, small: bool) -> None:
 
 
 def timed(cmd: list[str], env: dict[str, str]) -> dict[str, float]:
-    """Wall time and peak RSS (MB) of one child process."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    """Wall time, CPU time and peak RSS (MB) of one child process (its own ``wait4`` figures)."""
     t0 = time.perf_counter()
-    proc = subprocess.run(["/usr/bin/env"] + cmd, env=env, capture_output=True, text=True)
-    wall = time.perf_counter() - t0
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    if proc.returncode not in (0,):
-        raise RuntimeError(f"{' '.join(cmd)} failed: {proc.stderr[-2000:]}")
-    return {"wall_s": wall, "cpu_s": (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime),
-            "stdout": proc.stdout[-3000:]}
-
-
-def rss_of(cmd: list[str], env: dict[str, str]) -> float:
-    """Peak RSS (MB) of a child, via /usr/bin/time-like wait4 accounting."""
-    pid = os.fork()
-    if pid == 0:
-        os.execvpe(cmd[0], cmd, env)
-    _, status, ru = os.wait4(pid, 0)
-    if os.waitstatus_to_exitcode(status) != 0:
-        raise RuntimeError(f"{' '.join(cmd)} exited {os.waitstatus_to_exitcode(status)}")
-    return ru.ru_maxrss / 1024.0
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(cmd, env=env, stdout=out, stderr=err, text=True)
+        _, status, ru = os.wait4(proc.pid, 0)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        wall = time.perf_counter() - t0
+        out.seek(0)
+        err.seek(0)
+        stdout, stderr = out.read(), err.read()
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed: {stderr[-2000:]}")
+    return {"wall_s": wall, "cpu_s": ru.ru_utime + ru.ru_stime, "peak_rss_mb": ru.ru_maxrss / 1024.0,
+            "stdout": stdout[-3000:]}
 
 
 def image_bytes(path: Path) -> int:
@@ -79,6 +77,7 @@ def main() -> int:
     ap.add_argument("--rss-durations", default="10,60,300")
     ap.add_argument("--workdir", default="/tmp/uav_replay_bench_run")
     ap.add_argument("--skip-rgb", action="store_true", help="skip the RGB-mode run (slowest)")
+    ap.add_argument("--weights", help="RGB detector weights (default: the shipped file)")
     ap.add_argument("--out", default=str(REPO / "benchmarks" / "results" / "run.json"))
     a = ap.parse_args()
     work = Path(a.workdir)
@@ -96,37 +95,58 @@ def main() -> int:
         t = timed(CLI + ["run", str(rec), "-o", str(out), "--force", "--no-progress",
                          "--report", str(work / f"{name}_report")] + extra, env)
         rep = json.loads((work / f"{name}_report" / "report.json").read_text())
+        stages = rep.get("stages", {})
         d = {"wall_s": t["wall_s"], "cpu_s": t["cpu_s"], "realtime_factor": a.duration / t["wall_s"],
-             "rrd_mb": out.stat().st_size / 1e6 if out.exists() else None,
-             "stages_ms": {k: v.get("mean_ms") for k, v in rep.get("stages", {}).items()},
-             "stage_calls": {k: v.get("calls") for k, v in rep.get("stages", {}).items()}}
+             "realtime_factor_replay": rep.get("realtime_factor"), "replay_wall_s": rep.get("wall_s"),
+             "peak_rss_mb": t["peak_rss_mb"], "rrd_mb": out.stat().st_size / 1e6 if out.exists() else None,
+             "stages_ms": {k: v.get("mean_ms") for k, v in stages.items()},
+             "stage_calls": {k: v.get("calls") for k, v in stages.items()},
+             # seconds per stage over the run; "other" = sync, decoding of the other streams, logging,
+             # the sink, the check pass (everything the runner does not time itself)
+             "stage_total_s": {k: (v.get("mean_ms") or 0) * (v.get("calls") or 0) / 1000 for k, v in stages.items()}}
+        if rep.get("wall_s"):
+            d["stage_total_s"]["other"] = rep["wall_s"] - sum(d["stage_total_s"].values())
+        if "frames" in rep:
+            d["frames"] = rep["frames"]
         result["modes"][name] = d
-        print(f"{name:14s} wall {t['wall_s']:7.1f} s  RTF {d['realtime_factor']:.2f}  rrd {d['rrd_mb']} MB", flush=True)
+        print(f"{name:18s} wall {t['wall_s']:7.1f} s  RTF {d['realtime_factor']:.2f} (replay "
+              f"{d['realtime_factor_replay'] or float('nan'):.2f})  RSS {t['peak_rss_mb']:.0f} MB  "
+              f"rrd {d['rrd_mb']} MB",
+              flush=True)
+        print("    " + "  ".join(f"{k} {v:.1f}s" for k, v in d["stage_total_s"].items()), flush=True)
         return d
 
     run_mode("thermal", ["--cameras", "thermal"])
     run_mode("thermal_no_images", ["--cameras", "thermal", "--no-images"])
     pt = run_mode("passthrough", ["--passthrough"])
-    if not a.skip_rgb:
-        rgb = run_mode("rgb_thermal", [])
+    weights = a.weights
+    if weights is None:
+        shipped = REPO / "uav_replay" / "pipeline" / "weights" / "rgb_detector.pt"
+        weights = str(shipped) if shipped.is_file() else None
+    if not a.skip_rgb and weights is not None:
+        rgb = run_mode("rgb_thermal", ["--weights", weights])
+        result["rgb_weights"] = weights
         result["rrd_over_image_bytes"] = (rgb["rrd_mb"] * 1e6) / img_bytes
+    elif not a.skip_rgb:
+        result["rgb_skipped"] = "no detector weights (pass --weights)"
+        print("RGB mode skipped: no detector weights (pass --weights)", flush=True)
     # The sink's cost: the same thermal run in this process, with and without the Rerun sink.
     from uav_replay.replay.runner import RunParams
     from uav_replay.viz.session import RunOutputs, run_recording
 
     params = RunParams(cameras=("thermal",))
     walls = {}
+    # replay wall time of each (RunResult.wall_s: after the imports, which the first run pays)
     for name, outputs in (("without_sink", RunOutputs(rrd=None, report_dir=None)),
                           ("with_sink", RunOutputs(rrd=work / "sink.rrd", report_dir=None))):
-        t0 = time.perf_counter()
-        run_recording(rec, params=params, outputs=outputs, progress=False)
-        walls[name] = time.perf_counter() - t0
+        walls[name] = run_recording(rec, params=params, outputs=outputs, progress=False).wall_s
     result["sink"] = {**walls, "share_of_wall": 1 - walls["without_sink"] / walls["with_sink"]}
     print(f"sink share of wall time: {result['sink']['share_of_wall']:.3f}", flush=True)
     # The Rust converter on the same file, same run.
     rerun = str(Path(PY).parent / "rerun")
     t = timed([rerun, "mcap", "convert", str(rec), "-o", str(work / "convert.rrd")], env)
     result["rerun_mcap_convert_wall_s"] = t["wall_s"]
+    result["rerun_mcap_convert_rrd_mb"] = (work / "convert.rrd").stat().st_size / 1e6
     result["passthrough_over_convert"] = pt["wall_s"] / t["wall_s"]
     print(f"rerun mcap convert wall {t['wall_s']:.1f} s  -> passthrough / convert = "
           f"{result['passthrough_over_convert']:.2f}", flush=True)
@@ -135,15 +155,16 @@ def main() -> int:
     for d in [float(x) for x in a.rss_durations.split(",") if x]:
         r = work / f"small_{int(d)}s.mcap"
         simulate(r, d, seed=61, small=True)
-        rss[str(int(d))] = rss_of(CLI + ["run", str(r), "-o", str(work / f"small_{int(d)}.rrd"), "--force",
-                                         "--no-progress", "--cameras", "thermal", "--report",
-                                         str(work / f"small_{int(d)}_report")], env)
+        rss[str(int(d))] = timed(CLI + ["run", str(r), "-o", str(work / f"small_{int(d)}.rrd"), "--force",
+                                        "--no-progress", "--cameras", "thermal", "--report",
+                                        str(work / f"small_{int(d)}_report")], env)["peak_rss_mb"]
         print(f"RSS run {int(d)} s: {rss[str(int(d))]:.0f} MB", flush=True)
     result["peak_rss_mb"] = rss
     keys = sorted(rss, key=float)
     if len(keys) >= 2:
         result["rss_longest_over_shortest"] = rss[keys[-1]] / rss[keys[0]]
     result["loadavg_end"] = os.getloadavg()
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(result, indent=1))
     print(f"wrote {a.out}")
     return 0

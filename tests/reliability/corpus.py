@@ -435,7 +435,12 @@ def command_args(command: str, case: Case, out_dir: Path) -> list[str]:
 def run_cli(args: list[str], *, timeout_s: float = 120.0, env: dict[str, str] | None = None,
                 name: tuple[str, str] = ("", "")) -> Outcome:
     """Run ``python -m uav_replay.cli.main ARGS`` in a subprocess; its wall time, and its own peak
-    RSS (the child is reaped with ``os.wait4``)."""
+    RSS after ``exec``.
+
+    The peak comes from polling ``/proc/PID/status`` (``VmHWM``, the high-water mark of the
+    process's own address space): ``wait4``'s ``ru_maxrss`` also counts the pages the child shared
+    with this (large, torch-loaded) pytest process between ``fork`` and ``exec``.
+    """
     import tempfile
 
     e = dict(os.environ if env is None else env)
@@ -446,7 +451,9 @@ def run_cli(args: list[str], *, timeout_s: float = 120.0, env: dict[str, str] | 
                                 text=True)
         deadline = time.monotonic() + timeout_s
         timed_out = False
+        hwm_kb = 0
         while True:
+            hwm_kb = max(hwm_kb, _vm_hwm_kb(proc.pid))
             pid, status, ru = os.wait4(proc.pid, os.WNOHANG)
             if pid:
                 break
@@ -460,7 +467,23 @@ def run_cli(args: list[str], *, timeout_s: float = 120.0, env: dict[str, str] | 
         wall = time.perf_counter() - t
         fo.seek(0)
         fe.seek(0)
-        return Outcome(name[0], name[1], proc.returncode, fo.read(), fe.read(), wall, ru.ru_maxrss / 1024, timed_out)
+        peak_kb = hwm_kb if hwm_kb else ru.ru_maxrss
+        return Outcome(name[0], name[1], proc.returncode, fo.read(), fe.read(), wall, peak_kb / 1024, timed_out)
+
+
+def _vm_hwm_kb(pid: int) -> int:
+    """``VmHWM`` of a running process in kB (0 if it is gone or not yet exec'd into our CLI)."""
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            if b"uav_replay.cli.main" not in f.read():  # still the forked pytest image
+                return 0
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
 
 
 def cli_env(home: Path) -> dict[str, str]:

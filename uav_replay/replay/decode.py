@@ -10,10 +10,18 @@ Two encodings are understood:
 
 :func:`stamp_ns_of` reads ``header.stamp`` without decoding the payload, so ``check`` runs at
 disk speed.
+
+:func:`fast_cdr_decoder` reads the high-rate fixed-layout types (LaserScan, Image, CompressedImage,
+TransformStamped, CameraExposure, TruthBoxArray) straight from the bytes with ``struct`` and
+``np.frombuffer`` at computed offsets: the dynamic decoder unpacks LaserScan's 721 + 721 floats
+one Python call at a time (~1 ms a scan), the fast path takes ~15 us. It is used only when the
+schema's flattened field layout equals the standard one, and any payload it cannot place (another
+encapsulation, a length that does not add up) goes to the dynamic decoder instead.
 """
 
 from __future__ import annotations
 
+import re
 import struct
 from typing import Any, Callable
 
@@ -29,6 +37,9 @@ from uav_replay.schemas.records import (
     ScanRecord,
     TransformRecord,
     TransformsRecord,
+    TruthBox,
+    TruthBoxesRecord,
+    ExposureRecord,
 )
 
 CDR = "cdr"
@@ -176,7 +187,17 @@ class Decoders:
             if fn is None:
                 raise DecodeUnavailable(f"no ROS 2 decoder for schema {name!r}")
             from_ros = ROS_RECORDS[name].from_ros
-            return lambda data: from_ros(fn(data))
+            fast = fast_cdr_decoder(schema)
+            if fast is None:
+                return lambda data: from_ros(fn(data))
+
+            def decode(data: bytes) -> Record | None:
+                try:
+                    return fast(data)
+                except (_NotFast, struct.error, IndexError, ValueError):  # not plain CDR, or not this layout
+                    return from_ros(fn(data))
+
+            return decode
         if message_encoding == PROTOBUF:
             if name not in FOXGLOVE_RECORDS:
                 return None
@@ -192,3 +213,207 @@ class Decoders:
             convert = FOXGLOVE_RECORDS[name]
             return lambda data: convert(fn(data))
         raise DecodeUnavailable(f"unknown message encoding {message_encoding!r} (expected 'cdr' or 'protobuf')")
+
+
+# -- fast path for fixed-layout ROS 2 CDR types ------------------------------------------------------
+
+class _NotFast(Exception):
+    """The payload does not fit the fast path (the caller falls back to the dynamic decoder)."""
+
+
+_PRIMITIVES = frozenset({"bool", "byte", "char", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64",
+                         "uint64", "float32", "float64", "string", "wstring"})
+_FIELD = re.compile(r"^([A-Za-z0-9_/]+)(\[[0-9<=]*\])?\s+([A-Za-z0-9_]+)")
+
+
+def _sections(text: str) -> tuple[str, dict[str, str]]:
+    """A ros2msg schema split into its top-level text and ``{"pkg/Name": text}`` of its dependencies."""
+    parts = re.split(r"^={10,}\s*$", text, flags=re.M)
+    deps: dict[str, str] = {}
+    for part in parts[1:]:
+        lines = part.strip("\n").split("\n", 1)
+        head = lines[0].strip()
+        if head.startswith("MSG:"):
+            deps[head[4:].strip().replace("/msg/", "/")] = lines[1] if len(lines) > 1 else ""
+    return parts[0], deps
+
+
+def _flatten(text: str, deps: dict[str, str], pkg: str, depth: int = 0) -> tuple[str, ...]:
+    """The wire layout of one message text: primitive types in order, nested types expanded."""
+    if depth > 8:
+        raise KeyError("nesting too deep")
+    out: list[str] = []
+    for line in text.splitlines():
+        line = line.split("#", 1)[0].strip()
+        m = _FIELD.match(line)
+        if not m or "=" in line:
+            continue  # blank, comment or constant (a layout it cannot read simply misses the fast path)
+        ftype, arr = m.group(1), m.group(2) or ""
+        if ftype in _PRIMITIVES:
+            out.append(ftype + arr)
+            continue
+        name = ftype.replace("/msg/", "/")
+        if "/" not in name:
+            name = "std_msgs/Header" if name == "Header" else f"{pkg}/{name}"
+        inner = _flatten(deps[name], deps, name.split("/")[0], depth + 1)
+        out.append(f"{arr or '.'}(" + ",".join(inner) + ")")
+    return tuple(out)
+
+
+def schema_layout(name: str, text: str) -> tuple[str, ...] | None:
+    """Flattened wire layout of a ros2msg schema (None when a dependency is missing or unparsable)."""
+    try:
+        top, deps = _sections(text)
+        return _flatten(top, deps, name.split("/")[0])
+    except (KeyError, IndexError):
+        return None
+
+
+class _Cursor:
+    """Reads plain CDR (encapsulation 0 = big, 1 = little endian); alignment is from the body start."""
+
+    __slots__ = ("b", "p", "e", "u32", "f32", "f64")
+
+    def __init__(self, data: bytes) -> None:
+        if len(data) < 12 or data[0] != 0 or data[1] > 1:
+            raise _NotFast
+        self.b = data
+        self.p = 4
+        little = data[1] == 1
+        self.e = "<" if little else ">"
+        self.u32 = _U32_LE if little else _U32_BE
+        self.f32 = "<f4" if little else ">f4"
+        self.f64 = "<f8" if little else ">f8"
+
+    def align(self, n: int) -> None:
+        self.p += -(self.p - 4) % n
+
+    def uint32(self) -> int:
+        self.align(4)
+        v = self.u32.unpack_from(self.b, self.p)[0]
+        self.p += 4
+        return v
+
+    def uint8(self) -> int:
+        v = self.b[self.p]
+        self.p += 1
+        return v
+
+    def string(self) -> str:
+        n = self.uint32()
+        if self.p + n > len(self.b):
+            raise _NotFast
+        s = self.b[self.p:self.p + n - 1].decode("utf-8") if n > 1 else ""
+        self.p += n
+        return s
+
+    def floats(self, n: int, *, f64: bool = False) -> np.ndarray:
+        size = 8 if f64 else 4
+        self.align(size)
+        end = self.p + n * size
+        if end > len(self.b):
+            raise _NotFast
+        a = np.frombuffer(self.b, self.f64 if f64 else self.f32, n, self.p).astype(np.float64 if f64 else np.float32)
+        self.p = end
+        return a
+
+    def blob(self) -> bytes:
+        n = self.uint32()
+        end = self.p + n
+        if end > len(self.b):
+            raise _NotFast
+        v = self.b[self.p:end]
+        self.p = end
+        return bytes(v)
+
+    def header(self) -> tuple[int, str]:
+        sec, nsec = (_STAMP_LE if self.e == "<" else _STAMP_BE).unpack_from(self.b, 4)
+        self.p = 12
+        return sec * 1_000_000_000 + nsec, self.string()
+
+    def done(self, rec):
+        if len(self.b) - self.p > 7:  # bytes left over: not the layout we assumed
+            raise _NotFast
+        return rec
+
+
+def _fast_scan(data: bytes) -> ScanRecord:
+    c = _Cursor(data)
+    stamp, frame = c.header()
+    v = c.floats(7).tolist()
+    ranges = c.floats(c.uint32())
+    intens = c.floats(c.uint32())
+    return c.done(ScanRecord(stamp, frame, *v, ranges, intens))
+
+
+def _fast_transform(data: bytes) -> TransformRecord:
+    c = _Cursor(data)
+    stamp, frame = c.header()
+    child = c.string()
+    v = c.floats(7, f64=True)
+    return c.done(TransformRecord(stamp, frame, child, v[:3].copy(), v[3:].copy()))
+
+
+def _fast_image(data: bytes) -> RawImageRecord:
+    c = _Cursor(data)
+    stamp, frame = c.header()
+    h, w = c.uint32(), c.uint32()
+    enc = c.string()
+    c.uint8()  # is_bigendian (the record keeps bytes as written)
+    step = c.uint32()
+    return c.done(RawImageRecord(stamp, frame, w, h, enc, step, c.blob()))
+
+
+def _fast_compressed(data: bytes) -> CompressedImageRecord:
+    c = _Cursor(data)
+    stamp, frame = c.header()
+    fmt = c.string()
+    return c.done(CompressedImageRecord(stamp, frame, fmt, c.blob()))
+
+
+def _fast_exposure(data: bytes) -> ExposureRecord:
+    c = _Cursor(data)
+    stamp, frame = c.header()
+    iso, t = c.floats(2).tolist()
+    return c.done(ExposureRecord(stamp, frame, iso, t))
+
+
+def _fast_truth(data: bytes) -> TruthBoxesRecord:
+    c = _Cursor(data)
+    stamp, frame = c.header()
+    boxes = []
+    for _ in range(c.uint32()):
+        x1, y1, x2, y2 = c.floats(4).tolist()
+        visible = c.uint8() != 0
+        (occ,) = c.floats(1).tolist()
+        boxes.append(TruthBox(x1, y1, x2, y2, visible, occ))
+    return c.done(TruthBoxesRecord(stamp, frame, tuple(boxes)))
+
+
+_FAST: dict[str, Callable[[bytes], Record]] = {
+    "sensor_msgs/msg/LaserScan": _fast_scan,
+    "geometry_msgs/msg/TransformStamped": _fast_transform,
+    "sensor_msgs/msg/Image": _fast_image,
+    "sensor_msgs/msg/CompressedImage": _fast_compressed,
+    "uav_replay_msgs/msg/CameraExposure": _fast_exposure,
+    "uav_replay_msgs/msg/TruthBoxArray": _fast_truth,
+}
+
+
+def fast_cdr_decoder(schema: Schema) -> Callable[[bytes], Record] | None:
+    """The fixed-layout decoder for a CDR channel, or None when its schema is not the standard layout.
+
+    The returned function raises ``_NotFast`` for a payload it cannot place; :class:`Decoders`
+    then uses the dynamic decoder for that message.
+    """
+    fn = _FAST.get(schema.name)
+    if fn is None:
+        return None
+    from uav_replay.schemas import ros2
+
+    try:
+        text = schema.data.decode("utf-8")
+    except UnicodeDecodeError:
+        return None
+    want = schema_layout(schema.name, ros2.schema_text(schema.name))
+    return fn if want is not None and schema_layout(schema.name, text) == want else None

@@ -27,8 +27,8 @@ from uav_replay.pipeline.lidar import LidarBackground, LidarParams, LidarResult,
 from uav_replay.pipeline.localize import (DroneSize, FusionFilter, FusionMeasurement, FusionParams, LocalizeParams,
                                           PaperCalibration, localize_geometric, localize_paper)
 from uav_replay.pipeline.modality import ModalityDecision, ModalityParams, ModalitySwitch
-from uav_replay.pipeline.thermal import (StaticHeatModel, StaticHeatParams, ThermalParams, ThermalResult, detect_thermal,
-                                         roi_around_box)
+from uav_replay.pipeline.thermal import (BackgroundParams, StaticHeatModel, StaticHeatParams, ThermalBackground,
+                                         ThermalParams, ThermalResult, detect_thermal, roi_around_box)
 from uav_replay.pipeline.track import BoxTracker, TrackerInput, TrackerOutput, TrackerParams
 from uav_replay.replay.clock import ClockModel, TimeMode, estimate_clock
 from uav_replay.replay.prefetch import prefetch
@@ -53,6 +53,10 @@ class RunParams:
     :param drone: / :param drone_thermal: the drone's apparent size in RGB / thermal, for range from box size (m).
     :param passthrough: replay and log without perception (a quick look at a recording).
     :param workers: threads decoding camera frames ahead of the pipeline (0 = decode inline).
+    :param rgb_full_frame_reduce: a whole-frame RGB search (no track to crop around, or the crop
+        found nothing) runs on the frame decoded at 1/N resolution (``IMREAD_REDUCED_*``: N^2
+        fewer pixels for the detector and a faster decode); boxes are mapped back to full-image
+        px. 1 = native resolution. Crops around a track always use the full-resolution frame.
     """
 
     start_s: float | None = None
@@ -65,24 +69,30 @@ class RunParams:
     slop_ms: float = 12.5
     passthrough: bool = False
     workers: int = 1
+    rgb_full_frame_reduce: int = 2
     # DJI Phantom 4 Pro: 350 mm motor diagonal + 9.4" (239 mm) rotors -> 0.49 m wide side-on, 0.19 m tall.
     drone: DroneSize = DroneSize(width_m=0.49, height_m=0.19)
     # What the thermal camera sees is the hot part: the motors (248 mm apart side-on, ~40 mm each)
     # and the body; the rotors and landing gear sit near ambient and fall below the threshold.
     drone_thermal: DroneSize = DroneSize(width_m=0.30, height_m=0.12)
     thermal: ThermalParams = ThermalParams()
-    thermal_static: StaticHeatParams | None = StaticHeatParams()  # None: no static-heat rejection
+    # The grey-level background (AGC-normalised, never learnt under the track) replaces the
+    # thresholded static-heat model, which learns a hovering drone and misses AGC-hidden fixtures.
+    thermal_static: StaticHeatParams | None = None  # None: no static-heat rejection
+    thermal_background: BackgroundParams | None = BackgroundParams()  # None: no background rejection
     tracker_rgb: TrackerParams = TrackerParams(birth_hits=1, max_misses=6)
     tracker_thermal: TrackerParams = TrackerParams(birth_hits=2, max_misses=5)
     lidar: LidarParams = LidarParams()
     modality: ModalityParams = ModalityParams()
     localize: LocalizeParams = LocalizeParams()
     fusion: FusionParams = FusionParams()
-    rgb_params: Any = None  # pipeline.rgb.RgbParams; None = its defaults (kept lazy: torch)
+    rgb_params: Any = None  # pipeline.rgb.RgbParams; None = RgbParams(num_threads=1) (kept lazy: torch)
 
     def __post_init__(self) -> None:
         if self.every < 1:
             raise ValueError(f"expected every >= 1, found {self.every}")
+        if self.rgb_full_frame_reduce not in (1, 2, 4, 8):
+            raise ValueError(f"expected rgb_full_frame_reduce in 1, 2, 4, 8, found {self.rgb_full_frame_reduce}")
         if self.method not in ("geometric", "paper"):
             raise ValueError(f"expected method 'geometric' or 'paper', found {self.method!r}")
 
@@ -129,6 +139,14 @@ class FrameResult:
     truth_m: np.ndarray | None = None
     latency_ms: dict[str, float] = field(default_factory=dict)
     segments: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class _Frame:
+    """A decoded camera frame; ``reduce`` > 1: decoded at 1/reduce resolution (RGB whole-frame search)."""
+
+    image: np.ndarray
+    reduce: int = 1
 
 
 def _pose_T(rec: TransformRecord) -> np.ndarray:
@@ -185,6 +203,7 @@ class Runner:
         self._lidar: LidarFrame | None = None
         self._decision: ModalityDecision | None = None
         self.static_heat: StaticHeatModel | None = None  # created at the first thermal frame
+        self.thermal_background: ThermalBackground | None = None  # likewise
         self.t0_ns: int | None = None
         self.sync_stats = None
         self.skipped: list[str] = []
@@ -201,7 +220,10 @@ class Runner:
         if self._detector is None:
             from uav_replay.pipeline.rgb import RgbDetector, RgbParams
 
-            self._detector = RgbDetector.load(self.params.weights, params=self.params.rgb_params or RgbParams())
+            # One torch thread: the other core decodes ahead (prefetch) and runs the rest of the
+            # pipeline; two intra-op threads on two busy cores measured 4-7x slower per call.
+            params = self.params.rgb_params or RgbParams(num_threads=1)
+            self._detector = RgbDetector.load(self.params.weights, params=params)
         return self._detector
 
     def _calibration(self, b: Bundle) -> _Calib | None:
@@ -247,20 +269,87 @@ class Runner:
                               start_ns=w0, end_ns=w1, contract=src.contract)
         self.sync_stats = stream.stats
         wanted = (b for b in stream if b.index % p.every == 0)
-        for b, image in prefetch(wanted, self._decode, workers=p.workers):
-            yield self.step(b, image=image)
+        for b, frame in prefetch(wanted, self._decode_ahead, workers=p.workers):
+            yield self._step(b, frame)
 
-    def _decode(self, b: Bundle) -> np.ndarray | None:
-        """The frame as an array (thermal ``(H, W) uint8``, RGB ``(H, W, 3)`` BGR); None in passthrough."""
+    def _decode(self, b: Bundle, *, reduce: int = 1) -> np.ndarray | None:
+        """The frame as an array (thermal ``(H, W) uint8``, RGB ``(H, W, 3)`` BGR); None in passthrough.
+
+        :param reduce: RGB JPEG only: decode at 1/reduce resolution.
+        """
         if self.params.passthrough:
             return None
         f = b.frame
         if b.camera == "thermal":
             return f.to_array() if isinstance(f, RawImageRecord) else f.decode()[..., 0]
-        return f.decode() if isinstance(f, CompressedImageRecord) else f.to_array()
+        if isinstance(f, CompressedImageRecord):
+            return f.decode(reduce)
+        img = f.to_array()
+        return img if reduce == 1 else _shrink(img, reduce)
+
+    def _decode_ahead(self, b: Bundle) -> _Frame | None:
+        """What a prefetch worker decodes: speculative for RGB (the runner's state when submitted).
+
+        An RGB frame the detector will likely not see (the modality in use is thermal and the ISO
+        is outside the both-usable band) is not decoded; without a track to crop around, it is
+        decoded at the whole-frame search's reduced resolution. :meth:`_step` decodes whatever
+        it needs that the guess missed.
+        """
+        if self.params.passthrough:
+            return None
+        if b.camera == "thermal":
+            return _Frame(self._decode(b))
+        if not self._rgb_detector_likely(b):
+            return None
+        r = 1 if self.trackers["rgb"].has_track else self.params.rgb_full_frame_reduce
+        return _Frame(self._decode(b, reduce=r), r)
+
+    def _rgb_detector_likely(self, b: Bundle) -> bool:
+        d = self._decision
+        if d is None or b.iso is None or d.modality == "rgb":
+            return True
+        m = self.params.modality
+        return m.band_iso > 0 and m.iso_threshold - m.band_iso / 2 <= b.iso < m.iso_threshold + m.band_iso / 2
 
     def step(self, b: Bundle, *, image: np.ndarray | None = None) -> FrameResult:
-        """Process one bundle. ``image``: the frame already decoded (by a prefetch worker), or None."""
+        """Process one bundle. ``image``: the full-resolution frame already decoded, or None."""
+        return self._step(b, None if image is None else _Frame(image))
+
+    def _full_image(self, b: Bundle, frame: _Frame | None, out: FrameResult) -> np.ndarray:
+        if frame is not None and frame.reduce == 1:
+            return frame.image
+        t0 = time.perf_counter()
+        img = self._decode(b)
+        self._time("decode", t0, out)
+        return img
+
+    def _whole_input(self, b: Bundle, frame: _Frame | None, full: np.ndarray | None, out: FrameResult) -> np.ndarray:
+        """The image a whole-frame RGB search runs on: 1/``rgb_full_frame_reduce`` resolution."""
+        r = self.params.rgb_full_frame_reduce
+        if frame is not None and frame.reduce == r:
+            return frame.image
+        if full is None and frame is not None and frame.reduce == 1:
+            full = frame.image
+        if full is not None:
+            return full if r == 1 else _shrink(full, r)
+        if r == 1:
+            return self._full_image(b, frame, out)
+        t0 = time.perf_counter()
+        small = self._decode(b, reduce=r)
+        self._time("decode", t0, out)
+        return small
+
+    def _detect_whole(self, det, small: np.ndarray):
+        """Whole-frame RGB search on the reduced image; boxes mapped back to full-image px."""
+        res = det.detect(small)
+        r = self.params.rgb_full_frame_reduce
+        if r == 1:
+            return res
+        f = np.float32(r)
+        return replace(res, candidates_xyxy_px=res.candidates_xyxy_px * f, boxes_xyxy_px=res.boxes_xyxy_px * f,
+                       window_xyxy_px=np.asarray(res.window_xyxy_px) * r)
+
+    def _step(self, b: Bundle, frame: _Frame | None) -> FrameResult:
         p = self.params
         out = FrameResult(b.camera, b.index, b.t_ns, b)
         self.frames[b.camera] += 1
@@ -307,17 +396,21 @@ class Runner:
             predicted = tracker.predict_box_xyxy_px(dt_s) if tracker.has_track else None
             if b.camera == "thermal":
                 t0 = time.perf_counter()
-                img = image if image is not None else self._decode(b)
+                img = frame.image if frame is not None else self._decode(b)
                 self._time("decode", t0, out)
                 t0 = time.perf_counter()
                 if p.thermal_static is not None and (self.static_heat is None
                                                      or self.static_heat.shape_px != img.shape[:2]):
                     self.static_heat = StaticHeatModel(img.shape[:2], params=p.thermal_static)
                 static = self.static_heat
+                if p.thermal_background is not None and (self.thermal_background is None
+                                                         or self.thermal_background.shape_px != img.shape[:2]):
+                    self.thermal_background = ThermalBackground(img.shape[:2], params=p.thermal_background)
+                bg = self.thermal_background
                 roi = roi_around_box(predicted, img.shape[:2]) if predicted is not None else None
-                th = detect_thermal(img, params=p.thermal, roi_xyxy=roi, static=static)
+                th = detect_thermal(img, params=p.thermal, roi_xyxy=roi, static=static, background=bg)
                 if roi is not None and th.box_xyxy_px is None:  # lost in the window: search everything
-                    th = detect_thermal(img, params=p.thermal, static=static)
+                    th = detect_thermal(img, params=p.thermal, static=static, background=bg)
                 if static is not None:  # after detecting: the model describes the past frames
                     static.observe(img, th.threshold, dt_s=dt_s)
                 self._time("detect_thermal", t0, out)
@@ -326,14 +419,17 @@ class Runner:
                 out.candidate_scores = np.array([c.score for c in th.candidates], float)
                 boxes, scores = th.boxes_xyxy_px, th.scores
             else:
-                t0 = time.perf_counter()
-                img = image if image is not None else self._decode(b)
-                self._time("decode", t0, out)
-                t0 = time.perf_counter()
                 det = self.detector()
-                res = det.detect(img, roi_xyxy=predicted)
-                if predicted is not None and len(res.boxes_xyxy_px) == 0:
-                    res = det.detect(img)
+                if predicted is not None:  # a crop around the track, at full resolution
+                    img = self._full_image(b, frame, out)
+                    t0 = time.perf_counter()
+                    res = det.detect(img, roi_xyxy=predicted)
+                    if len(res.boxes_xyxy_px) == 0:  # lost in the window: search everything
+                        res = self._detect_whole(det, self._whole_input(b, frame, img, out))
+                else:
+                    small = self._whole_input(b, frame, None, out)
+                    t0 = time.perf_counter()
+                    res = self._detect_whole(det, small)
                 self._time("detect_rgb", t0, out)
                 out.rgb = res
                 out.candidates_xyxy_px, out.candidate_scores = res.candidates_xyxy_px, res.candidate_scores
@@ -342,6 +438,16 @@ class Runner:
             out.track = tracker.step(TrackerInput(dt_s, np.asarray(boxes, float).reshape(-1, 4),
                                                   np.asarray(scores, float).reshape(-1)))
             self._time(f"track_{b.camera}", t0, out)
+            if b.camera == "thermal" and self.thermal_background is not None:
+                # After tracking: never learn the confirmed track (a hovering drone stays foreground).
+                t0 = time.perf_counter()
+                keep = [bx for bx in (out.track.box_xyxy_px, out.track.predicted_box_xyxy_px if out.track.confirmed
+                                      else None) if bx is not None]
+                self.thermal_background.observe(img, dt_s=dt_s, exclude_xyxy_px=np.asarray(keep, float).reshape(-1, 4),
+                                                fit=out.thermal.background_fit)
+                dt_bg = time.perf_counter() - t0  # part of the detector's cost (same call count)
+                self.stage_s["detect_thermal"][1] += dt_bg
+                out.latency_ms["detect_thermal"] += 1000.0 * dt_bg
             if out.track.chosen_index >= 0:
                 out.detection_xyxy_px = np.asarray(boxes[out.track.chosen_index], float)
                 out.detection_score = float(scores[out.track.chosen_index])
@@ -355,7 +461,11 @@ class Runner:
         # Localization from the tracked box (the detection when the track is not confirmed yet).
         box = out.track.box_xyxy_px if out.track is not None and out.track.box_xyxy_px is not None \
             and out.detection_xyxy_px is not None else out.detection_xyxy_px
-        if box is not None and calib is not None and T_world_rig is not None:
+        # A thermal detection cut by the frame's edge (the drone entering or leaving the view) is
+        # counted as a detection but not localized: range from its apparent size would be wrong.
+        cut = (b.camera == "thermal" and out.detection_xyxy_px is not None and calib is not None
+               and _touches_frame_edge(out.detection_xyxy_px, width_px=calib.width, height_px=calib.height))
+        if box is not None and calib is not None and T_world_rig is not None and not cut:
             t0 = time.perf_counter()
             self._localize(out, box, calib, T_world_rig)
             self._time("localize", t0, out)
@@ -493,6 +603,20 @@ class Runner:
             "axes_note": "Table IV's X, Y, Z are the paper's camera axes: X lateral, Y vertical, Z depth "
                          "(position_mae_mm_world has VICON's world axes; position_detail has both).",
         }
+
+
+def _shrink(image: np.ndarray, reduce: int) -> np.ndarray:
+    """``image`` at 1/reduce resolution (area average, the size ``IMREAD_REDUCED_*`` gives)."""
+    import cv2
+
+    h, w = image.shape[:2]
+    return cv2.resize(image, (-(-w // reduce), -(-h // reduce)), interpolation=cv2.INTER_AREA)
+
+
+def _touches_frame_edge(box_xyxy_px: np.ndarray, *, width_px: int, height_px: int) -> bool:
+    """Whether a ``[x1, y1, x2, y2]`` px box touches the border of a ``width_px x height_px`` image."""
+    x1, y1, x2, y2 = (float(v) for v in box_xyxy_px)
+    return x1 <= 0 or y1 <= 0 or x2 >= width_px or y2 >= height_px
 
 
 def _raw_scan(scan) -> LidarFrame:

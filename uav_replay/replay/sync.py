@@ -20,7 +20,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Iterator
 
-from scipy.spatial.transform import Rotation, Slerp
+import numpy as np
 
 from uav_replay.replay.clock import ClockModel
 from uav_replay.schemas.contract import DEFAULT_CONTRACT, Contract, Role
@@ -105,8 +105,28 @@ def interpolate_pose(samples: list[tuple[int, TransformRecord]], t_ns: int, *,
         return None
     u = (t_ns - ta) / (tb - ta)
     pos = (1.0 - u) * a.translation_m + u * b.translation_m
-    rot = Slerp([0.0, 1.0], Rotation.from_quat([a.rotation_xyzw, b.rotation_xyzw]))([u]).as_quat()[0]
-    return TransformRecord(t_ns, a.parent_frame, a.child_frame, pos, rot)
+    return TransformRecord(t_ns, a.parent_frame, a.child_frame, pos, slerp_xyzw(a.rotation_xyzw, b.rotation_xyzw, u))
+
+
+def slerp_xyzw(q0: np.ndarray, q1: np.ndarray, u: float) -> np.ndarray:
+    """Spherical linear interpolation of unit quaternions ``[x, y, z, w]`` at ``u`` in [0, 1].
+
+    The shorter arc, as ``scipy.spatial.transform.Slerp`` takes it, in plain numpy (~10 us against
+    scipy's ~500 us for one pair: two poses are interpolated for every camera frame).
+    """
+    a = np.asarray(q0, np.float64)
+    b = np.asarray(q1, np.float64)
+    a = a / np.linalg.norm(a)
+    b = b / np.linalg.norm(b)
+    d = float(a @ b)
+    if d < 0.0:  # the same rotation as -b, along the shorter arc
+        b, d = -b, -d
+    if d > 0.9999995:  # (nearly) the same rotation: linear is exact to rounding
+        q = a + u * (b - a)
+    else:
+        th = np.arccos(d)
+        q = (np.sin((1.0 - u) * th) * a + np.sin(u * th) * b) / np.sin(th)
+    return q / np.linalg.norm(q)
 
 
 class BundleStream:

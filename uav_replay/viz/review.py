@@ -19,12 +19,20 @@ class ReviewLogger:
     """Stateful logger for one run: static calibration once, then every frame.
 
     :param images: log camera images (False = boxes and trajectories only: a tiny ``.rrd``).
+    :param batch_scalars: buffer the per-frame scalars (errors, ISO, modality, latencies) and send
+        them as columns (much cheaper than one ``log`` each); :meth:`finish` sends the rest, so a
+        caller that never calls it must leave this False.
+
+    Empty boxes / cluster sets are logged as a ``Clear`` only when something was shown before (what
+    the viewer displays at any time is the same; the ``Clear`` per empty entity per frame is not).
     """
 
-    def __init__(self, rec, runner: Runner, *, images: bool = True) -> None:
+    def __init__(self, rec, runner: Runner, *, images: bool = True, batch_scalars: bool = False) -> None:
         self.rec = rec
         self.runner = runner
         self.images = images
+        self._columns = rrd.ScalarColumns(rec) if batch_scalars else None
+        self._shown: set[str] = set()  # entities whose latest logged value is non-empty
         self._static_done: set[str] = set()
         self._rig_done = False
         self.truth_track: list[np.ndarray] = []
@@ -58,19 +66,30 @@ class ReviewLogger:
             img = frame.to_array()
             rrd.log_mono_image(self.rec, fr.camera, img if img.ndim == 2 else img[..., 0])
 
+    def _changed(self, path: str, empty: bool) -> bool:
+        """Whether an (empty or not) value at ``path`` needs logging: empty only after a non-empty one."""
+        if not empty:
+            self._shown.add(path)
+            return True
+        if path in self._shown:
+            self._shown.discard(path)
+            return True
+        return False
+
+    def _boxes(self, fr: FrameResult, kind: str, boxes, *, class_id: int, labels) -> None:
+        boxes = np.zeros((0, 4)) if boxes is None else np.asarray(boxes).reshape(-1, 4)
+        if self._changed(paths.boxes_path(fr.camera, kind), len(boxes) == 0):
+            rrd.log_boxes(self.rec, fr.camera, kind, boxes, class_id=class_id, labels=labels)
+
     def log_boxes(self, fr: FrameResult) -> None:
-        cand = np.asarray(fr.candidates_xyxy_px).reshape(-1, 4)
-        scores = np.asarray(fr.candidate_scores).reshape(-1)
-        rrd.log_boxes(self.rec, fr.camera, "candidates", cand, class_id=paths.CLASS_CANDIDATE,
-                      labels=[f"{s:.2f}" for s in scores])
-        det = np.zeros((0, 4)) if fr.detection_xyxy_px is None else fr.detection_xyxy_px
-        rrd.log_boxes(self.rec, fr.camera, "detection", det, class_id=paths.CLASS_DETECTION,
-                      labels=[f"{fr.camera} {fr.detection_score:.2f}"] if fr.detection_xyxy_px is not None else None)
+        # Only the chosen detection carries text (its score); candidates, the track prediction and
+        # the truth box are told apart by their class colour, so overlapping boxes stay readable.
+        self._boxes(fr, "candidates", fr.candidates_xyxy_px, class_id=paths.CLASS_CANDIDATE, labels=None)
+        self._boxes(fr, "detection", fr.detection_xyxy_px, class_id=paths.CLASS_DETECTION,
+                    labels=[f"{fr.camera} {fr.detection_score:.2f}"] if fr.detection_xyxy_px is not None else None)
         trk = fr.track.predicted_box_xyxy_px if fr.track is not None else None
-        rrd.log_boxes(self.rec, fr.camera, "track", np.zeros((0, 4)) if trk is None else trk,
-                      class_id=paths.CLASS_TRACK, labels=["track prediction"] if trk is not None else None)
-        rrd.log_boxes(self.rec, fr.camera, "truth", np.zeros((0, 4)) if fr.truth_xyxy_px is None else fr.truth_xyxy_px,
-                      class_id=paths.CLASS_TRUTH, labels=["truth"] if fr.truth_xyxy_px is not None else None)
+        self._boxes(fr, "track", trk, class_id=paths.CLASS_TRACK, labels=None)
+        self._boxes(fr, "truth", fr.truth_xyxy_px, class_id=paths.CLASS_TRUTH, labels=None)
 
     def log_mask(self, fr: FrameResult) -> None:
         if fr.camera != "thermal" or fr.thermal is None or not self.images:
@@ -89,8 +108,9 @@ class ReviewLogger:
         lf = fr.lidar
         rrd.log_scan(self.rec, lf.points_lidar_m, lf.cluster_ids)
         cl = lf.result.clusters
-        rrd.log_clusters(self.rec, np.array([c.centre_lidar_m for c in cl]).reshape(-1, 3),
-                         [f"D {c.mean_range_m:.2f} m  L {c.length_m:.2f} m  N {c.n_points}" for c in cl])
+        if self._changed(paths.LIDAR_CLUSTERS, len(cl) == 0):
+            rrd.log_clusters(self.rec, np.array([c.centre_lidar_m for c in cl]).reshape(-1, 3),
+                             [f"D {c.mean_range_m:.2f} m  L {c.length_m:.2f} m  N {c.n_points}" for c in cl])
 
     def log_positions(self, fr: FrameResult) -> None:
         if fr.truth_m is not None:
@@ -104,18 +124,24 @@ class ReviewLogger:
             rrd.log_point(self.rec, paths.estimate_path("fused"), fr.fused_m, source="fused")
             self.tracks["fused"].append(fr.fused_m)
 
+    def _scalar(self, fr: FrameResult, path: str, value: float) -> None:
+        if self._columns is None:
+            rrd.log_scalar(self.rec, path, value)
+        else:
+            self._columns.add(path, fr.t_ns, value, modality=fr.camera, frame=fr.index)
+
     def log_metrics(self, fr: FrameResult) -> None:
         if fr.truth_m is not None:
             for source, p in ((fr.camera, fr.position_m), ("fused", fr.fused_m)):
                 if p is not None:
                     for i, ax in enumerate("xyz"):
-                        rrd.log_scalar(self.rec, paths.error_path(source, ax), float(p[i] - fr.truth_m[i]))
+                        self._scalar(fr, paths.error_path(source, ax), float(p[i] - fr.truth_m[i]))
         if fr.camera == "rgb" and fr.bundle.iso is not None:
-            rrd.log_scalar(self.rec, paths.METRIC_ISO, fr.bundle.iso)
+            self._scalar(fr, paths.METRIC_ISO, fr.bundle.iso)
         if fr.modality is not None:
-            rrd.log_scalar(self.rec, paths.METRIC_MODALITY, 0.0 if fr.modality.modality == "rgb" else 1.0)
+            self._scalar(fr, paths.METRIC_MODALITY, 0.0 if fr.modality.modality == "rgb" else 1.0)
         for stage, ms in fr.latency_ms.items():
-            rrd.log_scalar(self.rec, paths.latency_path(stage), ms)
+            self._scalar(fr, paths.latency_path(stage), ms)
 
     def log_frame(self, fr: FrameResult) -> None:
         """Everything of one frame, at its common-clock time and camera frame index."""
@@ -139,7 +165,9 @@ class ReviewLogger:
             rrd.log_text(self.rec, f"[{p.get('kind')}] {p.get('topic')}: {p.get('message')}", level=level)
 
     def finish(self) -> None:
-        """Whole trajectories as static line strips (truth and each estimate)."""
+        """Buffered scalars, then whole trajectories as static line strips (truth and each estimate)."""
+        if self._columns is not None:
+            self._columns.flush()
         rrd.log_trajectory(self.rec, paths.VICON_TRAJECTORY, np.array(self.truth_track), source="truth")
         for source, pts in self.tracks.items():
             rrd.log_trajectory(self.rec, paths.estimate_trajectory_path(source), np.array(pts), source=source)

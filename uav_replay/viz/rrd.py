@@ -101,14 +101,19 @@ def log_mask(rec: rr.RecordingStream, mask: np.ndarray | None) -> None:
 
 def log_boxes(rec: rr.RecordingStream, modality: str, kind: str, boxes_xyxy_px: np.ndarray, *,
               class_id: int, labels: Sequence[str] | None = None) -> None:
-    """Boxes of one kind on a camera image; an empty array clears them for this time."""
+    """Boxes of one kind on a camera image; an empty array clears them for this time.
+
+    Without ``labels`` no text is drawn (the class colour says what the box is), which keeps
+    overlapping detection / track / truth boxes readable.
+    """
     boxes = np.asarray(boxes_xyxy_px, np.float32).reshape(-1, 4)
     path = paths.boxes_path(modality, kind)
     if len(boxes) == 0:
         rec.log(path, rr.Clear(recursive=False))
         return
     rec.log(path, rr.Boxes2D(array=boxes, array_format=rr.Box2DFormat.XYXY, class_ids=[class_id] * len(boxes),
-                             labels=list(labels) if labels is not None else None))
+                             labels=list(labels) if labels is not None else None,
+                             show_labels=labels is not None))
 
 
 def log_scan(rec: rr.RecordingStream, points_lidar_m: np.ndarray, cluster_ids: np.ndarray) -> None:
@@ -152,6 +157,49 @@ def log_trajectory(rec: rr.RecordingStream, path: str, positions_m: np.ndarray, 
 
 def log_scalar(rec: rr.RecordingStream, path: str, value: float) -> None:
     rec.log(path, rr.Scalars(float(value)))
+
+
+class ScalarColumns:
+    """Scalar samples buffered per (entity, camera) and sent as columns (``send_columns``).
+
+    One ``rec.log`` per scalar costs ~0.1-0.3 ms in the SDK (a dozen a frame: error x/y/z, ISO,
+    modality, stage latencies); a column of hundreds of rows costs about the same as one. Rows carry
+    the ``time`` timeline and their camera's ``<camera>_frame`` index. At most ``max_rows`` rows are
+    held (memory stays fixed); call :meth:`flush` before the recording is closed.
+    """
+
+    def __init__(self, rec: rr.RecordingStream, *, max_rows: int = 2048) -> None:
+        self.rec = rec
+        self.max_rows = max_rows
+        self._rows: dict[tuple[str, str | None], tuple[list[int], list[int], list[float]]] = {}
+        self._n = 0
+
+    def add(self, path: str, t_ns: int, value: float, *, modality: str | None = None, frame: int | None = None) -> None:
+        """One sample at common-clock ``t_ns`` (ns); ``modality`` / ``frame`` set its frame timeline."""
+        key = (path, modality if frame is not None else None)
+        rows = self._rows.get(key)
+        if rows is None:
+            rows = self._rows[key] = ([], [], [])
+        rows[0].append(int(t_ns))
+        rows[1].append(int(frame) if frame is not None else 0)
+        rows[2].append(float(value))
+        self._n += 1
+        if self._n >= self.max_rows:
+            self.flush()
+
+    def flush(self) -> None:
+        """Send every buffered row (one ``send_columns`` per entity and camera)."""
+        for (path, modality), (t_ns, frames, values) in self._rows.items():
+            if not t_ns:
+                continue
+            stamps = np.asarray(t_ns, np.int64).astype("datetime64[ns]")
+            indexes = [rr.TimeColumn(paths.TIMELINE_TIME, timestamp=stamps)]
+            if modality is not None:
+                timeline = paths.TIMELINE_RGB_FRAME if modality == "rgb" else paths.TIMELINE_THERMAL_FRAME
+                indexes.append(rr.TimeColumn(timeline, sequence=np.asarray(frames, np.int64)))
+            self.rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=np.asarray(values)))
+        self._rows.clear()
+        self._n = 0
 
 
 def log_text(rec: rr.RecordingStream, text: str, *, level: str = "WARN") -> None:

@@ -100,8 +100,7 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
     name = str(paths if isinstance(paths, (str, os.PathLike)) else ", ".join(map(str, paths)))
     with open_source(paths, contract=config.contract) as src:
         check = check_recording(src, params=check_params(config), contract=config.contract, recording=name)
-        clock = estimate_clock(src, mode=config.mode, contract=config.contract, overrides=config.clock_overrides,
-                               params=config.clock_params)
+        clock = clock_from_check(check, src, config)
         motion_report: dict[str, Any] = {}
         if motion:
             from uav_replay.replay.motion import clock_overrides_from_motion, motion_offsets
@@ -122,7 +121,7 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
         elif outputs.rrd is not None:
             tmp = outputs.rrd.with_name(outputs.rrd.name + ".partial")
             rrd.save(rec, tmp, review_blueprint())
-        logger = ReviewLogger(rec, runner, images=outputs.images)
+        logger = ReviewLogger(rec, runner, images=outputs.images, batch_scalars=True)
         sink = outputs.serve_url is not None or outputs.rrd is not None  # False: perception only (benchmarks)
         t0 = src.start_ns or 0
         logger.log_problems([p.to_json() for p in check.problems], t0)
@@ -137,6 +136,7 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
         t_first = None
         wall_first = None
         last_t = None
+        n_frames = 0
         try:
             for fr in runner.frames_iter():
                 if t_first is None:
@@ -149,6 +149,10 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
                     logger.log_frame(fr)
                 last_t = fr.t_ns
                 bar.update(round((fr.t_ns - t_first) / 1e9 - bar.n, 3) if fr.t_ns > t_first else 0)
+                n_frames += 1
+                if progress and n_frames % 30 == 0:  # frames/s of the whole loop, not just the detector
+                    bar.set_postfix_str(f"{n_frames / max(time.perf_counter() - wall_first, 1e-9):.1f} frames/s",
+                                        refresh=False)
         except KeyboardInterrupt:
             interrupted = True
         finally:
@@ -181,6 +185,44 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
         runner.report.check_series = _check_series(check)
         files = write_report(runner.report, outputs.report_dir)
     return RunResult(summary, rrd_path, files, wall, rec_s, interrupted, warnings)
+
+
+def clock_from_check(check, src, config):
+    """The clock model ``estimate_clock`` would fit, from the stamps ``check`` already read.
+
+    ``check_recording`` and ``estimate_clock`` each read every header stamp of the recording (a full
+    pass over the file, ~3 s per GB here); the check's per-stream arrays hold the same
+    ``(log_ns, stamp_ns)`` samples, so they are pooled per sensor in log-time order and fitted
+    without a second pass. Streams with unreadable stamps (the check filled them with log times)
+    fall back to the second pass.
+    """
+    import numpy as np
+
+    from uav_replay.replay.clock import TimeMode, clock_from_samples, estimate_clock, fit_topics
+
+    topics = fit_topics(config.contract)
+    series = getattr(check, "series", None) or {}
+    if config.mode is not TimeMode.CORRECTED or not series or any(
+            p.kind == "no_stamp" and p.topic in topics for p in check.problems):
+        return estimate_clock(src, mode=config.mode, contract=config.contract, overrides=config.clock_overrides,
+                              params=config.clock_params)
+    parts: dict[str, list] = {}
+    first = None
+    for topic, sensor in topics.items():
+        ser = series.get(topic)
+        if ser is None or len(ser.log_ns) == 0:
+            continue
+        parts.setdefault(sensor, []).append((np.asarray(ser.log_ns, np.int64), np.asarray(ser.stamp_ns, np.int64)))
+        lo = int(ser.log_ns.min())
+        first = lo if first is None else min(first, lo)
+    samples = {}
+    for sensor, ps in parts.items():
+        log = np.concatenate([p[0] for p in ps])
+        stamp = np.concatenate([p[1] for p in ps])
+        order = np.argsort(log, kind="stable")
+        samples[sensor] = (log[order], stamp[order])
+    return clock_from_samples(samples, t_ref_ns=int(first or 0), mode=config.mode, contract=config.contract,
+                              overrides=config.clock_overrides, params=config.clock_params)
 
 
 def _check_series(check) -> dict[str, dict[str, Any]]:

@@ -1,0 +1,102 @@
+"""``viz.review`` / ``viz.rrd`` / ``viz.session`` cost cuts: scalars sent as columns, a ``Clear`` only
+after something was shown, the clock fitted from the check's stamps. Read back with the Rerun SDK."""
+
+from __future__ import annotations
+
+import gc
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from uav_replay.replay.check import check_recording
+from uav_replay.replay.clock import estimate_clock
+from uav_replay.replay.config import check_params, load_config
+from uav_replay.replay.runner import Runner, RunParams
+from uav_replay.replay.source import open_source
+from uav_replay.viz import paths, readback, rrd
+from uav_replay.viz.session import RunOutputs, clock_from_check, run_recording
+
+THERMAL_ONLY = RunParams(cameras=("thermal",))
+
+
+def _latest(times: list[int], values: list, t: int):
+    """What the viewer shows at ``t`` (latest-at): the last row at or before ``t``; None = nothing."""
+    j = int(np.searchsorted(np.asarray(times), t, side="right")) - 1
+    return values[j] if j >= 0 else None
+
+
+@pytest.fixture(scope="module")
+def batched_run(sim_recording, tmp_path_factory):
+    out = tmp_path_factory.mktemp("batched")
+    res = run_recording(sim_recording, params=THERMAL_ONLY, outputs=RunOutputs(out / "r.rrd", None), progress=False)
+    with open_source(sim_recording) as src:
+        frames = list(Runner(src, params=THERMAL_ONLY).frames_iter())
+    return res, frames
+
+
+def test_scalar_columns_round_trip(tmp_path) -> None:
+    path = tmp_path / "s.rrd"
+    rec = rrd.new_recording("test-scalars")
+    rec.save(path)
+    cols = rrd.ScalarColumns(rec, max_rows=3)  # the 4th row forces a second send
+    t0 = 1_700_000_000_000_000_000
+    for i, v in enumerate([1.5, -2.0, 3.25, 4.0]):
+        cols.add("metrics/x", t0 + i * 33_000_000, v, modality="thermal", frame=10 + i)
+    cols.add("metrics/y", t0 + 7, 9.0)  # no frame: the time timeline only
+    cols.flush()
+    rec.flush()
+    del rec, cols
+    gc.collect()
+    times, values = readback.column(path, "metrics/x", "Scalars:scalars")
+    assert times == [t0 + i * 33_000_000 for i in range(4)]
+    assert [v[0] for v in values] == [1.5, -2.0, 3.25, 4.0]
+    frames, _ = readback.column(path, "metrics/x", "Scalars:scalars", timeline=paths.TIMELINE_THERMAL_FRAME)
+    assert frames == [10, 11, 12, 13]
+    times, values = readback.column(path, "metrics/y", "Scalars:scalars")
+    assert times == [t0 + 7] and values[0] == [9.0]
+
+
+def test_errors_and_latencies_one_row_per_frame(batched_run) -> None:
+    res, frames = batched_run
+    want = {f.t_ns: float(f.position_m[0] - f.truth_m[0]) for f in frames
+            if f.position_m is not None and f.truth_m is not None}
+    times, values = readback.column(res.rrd, paths.error_path("thermal", "x"), "Scalars:scalars")
+    assert len(want) > 20 and dict(zip(times, (v[0] for v in values))) == pytest.approx(want)
+    times, _ = readback.column(res.rrd, paths.latency_path("detect_thermal"), "Scalars:scalars")
+    assert times == [f.t_ns for f in frames]
+
+
+def test_viewer_shows_exactly_the_pipeline_boxes_at_every_frame(batched_run) -> None:
+    res, frames = batched_run
+    for kind, attr in (("detection", "detection_xyxy_px"), ("truth", "truth_xyxy_px")):
+        entity = paths.boxes_path("thermal", kind)
+        times, values = readback.column(res.rrd, entity, "Boxes2D:half_sizes")
+        c_times, c_values = readback.column(res.rrd, entity, "Clear:is_recursive")
+        rows = sorted([(t, True) for t, v in zip(times, values) if v]
+                      + [(t, False) for t, v in zip(c_times, c_values) if v is not None])
+        want = [getattr(f, attr) is not None for f in frames]
+        # frames sharing one time (duplicated messages in the recording) are ordered by row, not by
+        # time: compare the viewer's state at the times only one frame has
+        count = Counter(f.t_ns for f in frames)
+        single = [i for i, f in enumerate(frames) if count[f.t_ns] == 1]
+        shown = [bool(_latest([r[0] for r in rows], [r[1] for r in rows], frames[i].t_ns)) for i in single]
+        assert len(single) > 50 and shown == [want[i] for i in single], kind
+        # a Clear only where something was shown just before: one per visible -> empty transition
+        clears = [t for t, on in rows if not on]
+        transitions = [f.t_ns for f, a, b in zip(frames[1:], want, want[1:]) if a and not b]
+        assert clears == transitions, kind
+    assert any(not f.truth_visible for f in frames) and any(f.truth_visible for f in frames)
+
+
+def test_clock_from_check_equals_a_second_pass(sim_recording) -> None:
+    cfg = load_config(None)
+    with open_source(sim_recording, contract=cfg.contract) as src:
+        check = check_recording(src, params=check_params(cfg), contract=cfg.contract)
+        want = estimate_clock(src, mode=cfg.mode, contract=cfg.contract, overrides=cfg.clock_overrides,
+                              params=cfg.clock_params)
+        got = clock_from_check(check, src, cfg)
+    assert got.t_ref_ns == want.t_ref_ns and set(got.sensors) == set(want.sensors) == {"vicon", "hokuyo", "flir",
+                                                                                      "iphone"}
+    for k in want.sensors:
+        assert got.sensors[k] == want.sensors[k], k
