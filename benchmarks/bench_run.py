@@ -49,7 +49,13 @@ def timed(cmd: list[str], env: dict[str, str]) -> dict[str, float]:
     t0 = time.perf_counter()
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
         proc = subprocess.Popen(cmd, env=env, stdout=out, stderr=err, text=True)
-        _, status, ru = os.wait4(proc.pid, 0)
+        hwm_kb = 0
+        while True:  # VmHWM of the child's own address space (wait4's maxrss includes pre-exec pages)
+            hwm_kb = max(hwm_kb, _vm_hwm_kb(proc.pid))
+            pid, status, ru = os.wait4(proc.pid, os.WNOHANG)
+            if pid:
+                break
+            time.sleep(0.02)
         proc.returncode = os.waitstatus_to_exitcode(status)
         wall = time.perf_counter() - t0
         out.seek(0)
@@ -57,8 +63,23 @@ def timed(cmd: list[str], env: dict[str, str]) -> dict[str, float]:
         stdout, stderr = out.read(), err.read()
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed: {stderr[-2000:]}")
-    return {"wall_s": wall, "cpu_s": ru.ru_utime + ru.ru_stime, "peak_rss_mb": ru.ru_maxrss / 1024.0,
+    return {"wall_s": wall, "cpu_s": ru.ru_utime + ru.ru_stime, "peak_rss_mb": (hwm_kb or ru.ru_maxrss) / 1024.0,
             "stdout": stdout[-3000:]}
+
+
+def _vm_hwm_kb(pid: int) -> int:
+    """Peak RSS (kB) of a running child after it exec'd (0 while it is still the forked image)."""
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f, open(f"/proc/{os.getpid()}/cmdline", "rb") as me:
+            if f.read() == me.read():  # not exec'd yet: its pages are this process's
+                return 0
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+    except (OSError, ValueError):
+        pass
+    return 0
 
 
 def image_bytes(path: Path) -> int:
