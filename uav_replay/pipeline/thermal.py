@@ -505,12 +505,20 @@ class ThermalBackground:
 
         :param blob: ``(h, w)`` bool blob mask whose top-left pixel is ``(x0_px, y0_px)`` in the frame.
         """
+        sb, like, _, _ = self._sampled_likeness(image_u8, fit, blob, x0_px, y0_px)
+        n = int(sb.sum())
+        return float((like & sb).sum()) / n if n else 0.0
+
+    def _sampled_likeness(self, image_u8: np.ndarray, fit: BackgroundFit, blob: np.ndarray, x0_px: int,
+                          y0_px: int) -> tuple[np.ndarray, np.ndarray, int, int]:
+        """The blob sampled on the model's grid and which samples look like trusted background.
+
+        :returns: ``(sampled_blob, background_like, iy0, jx0)``: two ``(h, w)`` bool grids and the
+            grid cell of their top-left sample.
+        """
         s = self.params.stride_px
         jx0, iy0 = -(-x0_px // s), -(-y0_px // s)
         sb = blob[iy0 * s - y0_px::s, jx0 * s - x0_px::s]
-        n = int(sb.sum())
-        if not n:
-            return 0.0
         h, w = sb.shape
         img = np.asarray(image_u8)
         if img.ndim == 3:
@@ -520,7 +528,7 @@ class ThermalBackground:
         fn = (f - np.float32(fit.offset)) / np.float32(fit.gain)
         like = ((fn - bg) < fit.delta) | (bg >= 253.0)
         like &= self._trusted(slice(iy0, iy0 + h), slice(jx0, jx0 + w))
-        return float((like & sb).sum()) / n
+        return sb, like, iy0, jx0
 
     def novel_box(self, image_u8: np.ndarray, fit: BackgroundFit, blob: np.ndarray, x0_px: int, y0_px: int,
                   *, min_samples: int = 4) -> np.ndarray | None:
@@ -531,19 +539,9 @@ class ThermalBackground:
         to the blob's box.
         """
         s = self.params.stride_px
-        jx0, iy0 = -(-x0_px // s), -(-y0_px // s)
-        sb = blob[iy0 * s - y0_px::s, jx0 * s - x0_px::s]
-        h, w = sb.shape
+        sb, like, iy0, jx0 = self._sampled_likeness(image_u8, fit, blob, x0_px, y0_px)
         if not sb.any():
             return None
-        img = np.asarray(image_u8)
-        if img.ndim == 3:
-            img = img[..., 0]
-        f = img[iy0 * s:(iy0 + h) * s:s, jx0 * s:(jx0 + w) * s:s].astype(np.float32)
-        bg = self._bg[iy0:iy0 + h, jx0:jx0 + w]
-        fn = (f - np.float32(fit.offset)) / np.float32(fit.gain)
-        like = ((fn - bg) < fit.delta) | (bg >= 253.0)
-        like &= self._trusted(slice(iy0, iy0 + h), slice(jx0, jx0 + w))
         ys, xs = np.nonzero(sb & ~like)
         if len(ys) < min_samples:
             return None
