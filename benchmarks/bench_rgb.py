@@ -27,6 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from uav_replay.pipeline.rgb import RgbDetector, RgbParams  # noqa: E402
+from uav_replay.replay.weights import load_detector  # noqa: E402
 from uav_replay.pipeline.rgb_train import TrainSample, evaluate_detector  # noqa: E402
 from uav_replay.replay.labels import LabelParams, iter_recording_labels  # noqa: E402
 
@@ -76,7 +77,7 @@ def main() -> int:
             rec = Path(tmp) / f"heldout_s{args.seed}.mcap"
             simulate(rec, seed=args.seed, duration_s=args.duration)
         pos, neg = eval_samples(rec, every_n=args.every_n)
-        det = RgbDetector.load(args.weights)
+        det = load_detector(args.weights)
         full_half = RgbDetector.from_state(det.arch, det.model.state_dict(), params=RgbParams(full_frame_scale=0.5))
         rng = np.random.default_rng(0)
         e_full = evaluate_detector(det, pos + neg)

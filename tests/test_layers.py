@@ -36,8 +36,9 @@ def test_pure_packages_do_no_io(sub: str) -> None:
     for f in _files(sub):
         for mod, _ in _imports(f):
             assert not any(mod == b or mod.startswith(b + ".") for b in forbidden), f"{f.name} imports {mod}"
-        src = f.read_text()
-        assert "open(" not in src.replace("cv2.", "").replace("# open(", ""), f"{f.name} opens a file"
+        src = f.read_text().replace("cv2.", "").replace("# open(", "")
+        for call in ("open(", "torch.load(", "torch.save(", ".is_file(", ".read_bytes(", ".read_text(", ".write_"):
+            assert call not in src, f"{f.name} does file I/O ({call})"
 
 
 def test_pipeline_does_not_import_sim() -> None:

@@ -11,14 +11,14 @@ import pytest
 from uav_replay.errors import PipelineError
 from uav_replay.geometry import box_iou_xyxy
 from uav_replay.pipeline.rgb import (RgbArch, RgbDetector, RgbParams, build_model, choose_candidate,
-                                     default_weights_path, make_weights_payload, search_window)
+                                     make_weights_payload, search_window)
+from uav_replay.replay.weights import default_weights_path, load_detector
 
 
 @pytest.fixture(scope="session")
 def detector() -> RgbDetector:
-    if not default_weights_path().is_file():
-        pytest.skip(f"no shipped weights at {default_weights_path()} (made by `uav-replay train`, see weights/README.md)")
-    return RgbDetector.load()
+    # The weights ship with the package: their absence is a failure (load_detector raises), not a skip.
+    return load_detector()
 
 
 def test_choose_candidate_follows_the_track() -> None:
@@ -65,18 +65,18 @@ def test_weights_errors(tmp_path: Path) -> None:
     import torch
 
     with pytest.raises(PipelineError, match="found no file"):
-        RgbDetector.load(tmp_path / "missing.pt")
+        load_detector(tmp_path / "missing.pt")
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"garbage")
     with pytest.raises(PipelineError, match="cannot read detector weights"):
-        RgbDetector.load(bad)
+        load_detector(bad)
     torch.save({"format": "something else"}, bad)
     with pytest.raises(PipelineError, match="expected RGB detector weights"):
-        RgbDetector.load(bad)
+        load_detector(bad)
     payload = make_weights_payload(RgbArch(), build_model(RgbArch(feature_channels=64)).state_dict())
     torch.save(payload, bad)  # state of a 64-channel net labelled as the 96-channel architecture
     with pytest.raises(PipelineError, match="do not fit the architecture"):
-        RgbDetector.load(bad)
+        load_detector(bad)
 
 
 def test_shipped_weights_load(detector: RgbDetector) -> None:

@@ -91,9 +91,9 @@ def run(args: argparse.Namespace) -> int:
 
             sensors, detector = ("thermal", "lidar"), None
             if args.weights or _shipped_rgb_weights():  # the RGB detector (imports torch: seconds)
-                from uav_replay.pipeline.rgb import RgbDetector
+                from uav_replay.replay.weights import load_detector
 
-                sensors, detector = ("rgb",) + sensors, RgbDetector.load(args.weights)
+                sensors, detector = ("rgb",) + sensors, load_detector(args.weights)
             motion = motion_offsets(src, sensors=sensors, detector=detector)
         warnings = list(src.warnings)
     for w in warnings:

@@ -21,8 +21,6 @@ torch is imported only inside functions and methods, so importing this module is
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from importlib import resources
-from pathlib import Path
 from typing import Any
 
 import cv2
@@ -35,11 +33,6 @@ WEIGHTS_VERSION = 1
 # ImageNet statistics, RGB order, on [0, 1] pixels (what the network normalises with).
 _IMAGE_MEAN = (0.485, 0.456, 0.406)
 _IMAGE_STD = (0.229, 0.224, 0.225)
-
-
-def default_weights_path() -> Path:
-    """The shipped weights: ``uav_replay/pipeline/weights/rgb_detector.pt``."""
-    return Path(str(resources.files("uav_replay.pipeline") / "weights" / "rgb_detector.pt"))
 
 
 @dataclass(frozen=True, slots=True)
@@ -287,7 +280,8 @@ def make_weights_payload(arch: RgbArch, state_dict: dict[str, Any], info: dict[s
 
 
 class RgbDetector:
-    """A loaded detector. Build with :meth:`load` (a weights file) or :meth:`from_state`.
+    """A loaded detector. Build with :meth:`from_state`; from a weights file with
+    :func:`uav_replay.replay.weights.load_detector`.
 
     Not thread-safe (one torch model); call :meth:`detect` once per frame.
     """
@@ -315,29 +309,6 @@ class RgbDetector:
             raise PipelineError(f"detector weights do not fit the architecture they name: {first}") from None
         model.eval().to(device)
         return RgbDetector(model, arch, params, dict(info or {}), device)
-
-    @staticmethod
-    def load(weights_path: str | Path | None = None, *, params: RgbParams = RgbParams(),
-             device: str = "cpu") -> "RgbDetector":
-        """Load weights written by ``uav-replay train``.
-
-        :param weights_path: a ``.pt`` file; None means the shipped weights.
-        :raises PipelineError: missing, unreadable or incompatible weights.
-        """
-        import torch
-
-        path = default_weights_path() if weights_path is None else Path(weights_path)
-        if not path.is_file():
-            raise PipelineError(f"expected detector weights at {path}, found no file")
-        from torch.torch_version import TorchVersion  # a str subclass early train runs stored
-
-        try:
-            with torch.serialization.safe_globals([TorchVersion]):
-                payload = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as e:  # torch raises many kinds for a bad file
-            raise PipelineError(f"cannot read detector weights {path}: {type(e).__name__}") from None
-        arch, sd, info = state_from_weights(payload)
-        return RgbDetector.from_state(arch, sd, params=params, info=info, device=device)
 
     def _run(self, image_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         import torch

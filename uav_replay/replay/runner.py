@@ -218,12 +218,13 @@ class Runner:
 
     def detector(self):
         if self._detector is None:
-            from uav_replay.pipeline.rgb import RgbDetector, RgbParams
+            from uav_replay.pipeline.rgb import RgbParams
+            from uav_replay.replay.weights import load_detector
 
             # One torch thread: the other core decodes ahead (prefetch) and runs the rest of the
             # pipeline; two intra-op threads on two busy cores measured 4-7x slower per call.
             params = self.params.rgb_params or RgbParams(num_threads=1)
-            self._detector = RgbDetector.load(self.params.weights, params=params)
+            self._detector = load_detector(self.params.weights, params=params)
         return self._detector
 
     def _calibration(self, b: Bundle) -> _Calib | None:
