@@ -15,6 +15,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import signal
 import struct
 import subprocess
 import sys
@@ -517,3 +518,17 @@ def outcomes_json(results: list[Outcome]) -> str:
     return json.dumps([{"case": r.case, "command": r.command, "exit_code": r.exit_code, "wall_s": round(r.wall_s, 2),
                         "max_rss_mb": round(r.max_rss_mb, 1), "traceback": r.traceback, "first_line": r.first_error}
                        for r in results], indent=1)
+
+
+def main_in_process(argv: list[str], capsys) -> tuple[int, str, str]:
+    """``uav-replay ARGV`` in this process, ``(exit code, stdout, stderr)``; any exception escaping
+    ``main`` is a traceback. ``main`` installs a SIGTERM handler: the test's own is restored."""
+    from uav_replay.cli.main import main
+
+    old = signal.getsignal(signal.SIGTERM)
+    try:
+        rc = main(argv)
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    out, err = capsys.readouterr()
+    return rc, out, err

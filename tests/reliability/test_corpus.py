@@ -4,14 +4,12 @@ cut; ``recover`` writes a valid indexed copy; hostile lengths allocate nothing."
 
 from __future__ import annotations
 
-import signal
 from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
 
-from tests.reliability.corpus import (ALLOWED_EXIT, Case, chunk_messages, chunks, command_args, run_cli, walk)
-from uav_replay.cli.main import main
+from tests.reliability.corpus import (main_in_process, ALLOWED_EXIT, Case, chunk_messages, chunks, command_args, run_cli, walk)
 from uav_replay.replay.source import open_source
 
 IN_PROCESS = ("info", "check", "recover")
@@ -32,22 +30,11 @@ EXPECTED = {
 }
 
 
-def _main(argv: list[str], capsys) -> tuple[int, str, str]:
-    """``uav-replay ARGV`` in this process; any exception escaping ``main`` is a traceback."""
-    old = signal.getsignal(signal.SIGTERM)
-    try:
-        rc = main(argv)
-    finally:
-        signal.signal(signal.SIGTERM, old)
-    out, err = capsys.readouterr()
-    return rc, out, err
-
-
 @pytest.mark.parametrize("command", IN_PROCESS)
 def test_every_case_in_process(corpus, tmp_path, capsys, caplog, command) -> None:
     for name, case in corpus.items():
         caplog.clear()
-        rc, out, err = _main(command_args(command, case, tmp_path), capsys)
+        rc, out, err = main_in_process(command_args(command, case, tmp_path), capsys)
         assert rc in ALLOWED_EXIT[command], (name, command, rc, err)
         want = EXPECTED.get(name, {}).get(command)
         if want is not None:
@@ -134,7 +121,7 @@ def test_recover_rebuilds_an_indexed_copy(corpus, tmp_path, capsys) -> None:
     out = tmp_path / "rec.mcap"
     src_path = corpus["truncated_60pct"].path
     before = src_path.read_bytes()
-    rc, stdout, _ = _main(["recover", str(src_path), "-o", str(out)], capsys)
+    rc, stdout, _ = main_in_process(["recover", str(src_path), "-o", str(out)], capsys)
     assert rc == 3 and "kept" in stdout and "dropped" in stdout
     assert src_path.read_bytes() == before  # input untouched
     with open_source(src_path) as s:
@@ -147,15 +134,15 @@ def test_recover_rebuilds_an_indexed_copy(corpus, tmp_path, capsys) -> None:
         assert summary.statistics.message_count == len(want)
     assert got == want
     # a file without its summary is scanned: metadata and attachments in the data section survive
-    rc, _, _ = _main(["recover", str(corpus["truncated_summary"].path), "-o", str(tmp_path / "s.mcap")], capsys)
+    rc, _, _ = main_in_process(["recover", str(corpus["truncated_summary"].path), "-o", str(tmp_path / "s.mcap")], capsys)
     assert rc == 0
     with open(tmp_path / "s.mcap", "rb") as f:
         reader = make_reader(f)
         assert [m.name for m in reader.iter_metadata()] == ["uav_replay.truth"]
         assert [(a.name, a.data) for a in reader.iter_attachments()] == [("calibration.yaml", b"flir: {fx: 200}\n")]
-    rc, _, err = _main(["recover", str(src_path), "-o", str(out)], capsys)
+    rc, _, err = main_in_process(["recover", str(src_path), "-o", str(out)], capsys)
     assert rc == 4 and "--force" in err  # output exists
-    rc, _, _ = _main(["recover", str(corpus["intact"].path), "-o", str(tmp_path / "full.mcap")], capsys)
+    rc, _, _ = main_in_process(["recover", str(corpus["intact"].path), "-o", str(tmp_path / "full.mcap")], capsys)
     assert rc == 0
     assert _file_order(tmp_path / "full.mcap") == _file_order(corpus["intact"].path)
     assert not list(tmp_path.glob("*.partial"))
@@ -163,7 +150,7 @@ def test_recover_rebuilds_an_indexed_copy(corpus, tmp_path, capsys) -> None:
 
 def test_recover_of_nothing_writes_nothing(corpus, tmp_path, capsys) -> None:
     for name in ("zero_bytes", "not_mcap", "magic_only"):
-        rc, _, err = _main(["recover", str(corpus[name].path), "-o", str(tmp_path / f"{name}.mcap")], capsys)
+        rc, _, err = main_in_process(["recover", str(corpus[name].path), "-o", str(tmp_path / f"{name}.mcap")], capsys)
         assert rc == 1 and "nothing recovered" in err
         assert not (tmp_path / f"{name}.mcap").exists()
 

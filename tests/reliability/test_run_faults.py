@@ -12,27 +12,16 @@ from pathlib import Path
 
 import pytest
 
-from tests.reliability.corpus import write_base
-from uav_replay.cli.main import main
+from tests.reliability.corpus import main_in_process, write_base
 from uav_replay.viz import readback
 
 RUN_OPTS = ["--cameras", "thermal", "--no-images", "--no-progress"]
 
 
-def _main(argv: list[str], capsys) -> tuple[int, str, str]:
-    old = signal.getsignal(signal.SIGTERM)
-    try:
-        rc = main(argv)
-    finally:
-        signal.signal(signal.SIGTERM, old)
-    out, err = capsys.readouterr()
-    return rc, out, err
-
-
 def test_run_on_a_damaged_file_writes_what_is_readable(corpus, tmp_path, capsys, monkeypatch) -> None:
     monkeypatch.setenv("MPLCONFIGDIR", str(tmp_path / "mpl"))
     out = tmp_path / "crc.rrd"
-    rc, stdout, _ = _main(["run", str(corpus["crc_mismatch"].path), "-o", str(out), *RUN_OPTS], capsys)
+    rc, stdout, _ = main_in_process(["run", str(corpus["crc_mismatch"].path), "-o", str(out), *RUN_OPTS], capsys)
     assert rc == 0
     assert "warning:" in stdout and "CRC mismatch" in stdout  # says what was skipped
     assert out.is_file() and not out.with_name(out.name + ".partial").exists()
@@ -68,11 +57,11 @@ def test_signal_mid_run_leaves_a_valid_rrd_and_report(tmp_path, env, sig) -> Non
 def test_unwritable_output_is_a_clear_error_and_keeps_earlier_output(corpus, tmp_path, capsys) -> None:
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
-    rc, _, err = _main(["run", str(corpus["intact"].path), "-o", str(blocker / "x.rrd"), *RUN_OPTS], capsys)
+    rc, _, err = main_in_process(["run", str(corpus["intact"].path), "-o", str(blocker / "x.rrd"), *RUN_OPTS], capsys)
     assert rc == 2 and err.count("\n") == 1 and "cannot write" in err
     earlier = tmp_path / "earlier.rrd"
     earlier.write_bytes(b"earlier output")
-    rc, _, err = _main(["run", str(corpus["intact"].path), "-o", str(earlier), "--report", str(blocker / "rep"),
+    rc, _, err = main_in_process(["run", str(corpus["intact"].path), "-o", str(earlier), "--report", str(blocker / "rep"),
                         "--force", *RUN_OPTS], capsys)
     assert rc == 2 and "cannot write" in err
     assert earlier.read_bytes() == b"earlier output"
