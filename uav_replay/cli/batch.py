@@ -14,6 +14,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from uav_replay.cli.run import add_pipeline_arguments
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("batch", help="run many recordings x parameter sets on Ray; aggregate report",
@@ -30,17 +32,10 @@ def register(subparsers) -> None:
                    help="jobs at once on the local runtime (default: CPU cores / cpus-per-job)")
     p.add_argument("--job-plots", action="store_true", help="also write each job's report plots (slower)")
     g = p.add_argument_group("run options (as for `uav-replay run`; a sweep set overrides them)")
-    g.add_argument("--config", help="TOML config ([topics], [clock.<sensor>], [sync], [check])")
+    add_pipeline_arguments(g)
     g.add_argument("--start", type=float, help="start, seconds from each recording's start")
     g.add_argument("--end", type=float, help="end, seconds from each recording's start")
-    g.add_argument("--cameras", default="rgb,thermal", help="cameras to process: rgb,thermal")
     g.add_argument("--every", type=int, default=1, help="process every N-th frame of each camera")
-    g.add_argument("--method", choices=("geometric", "paper"), default="geometric",
-                   help="localization reported as the headline")
-    g.add_argument("--lidar-length", choices=("geometric", "paper"), default="geometric",
-                   help="object length L: geometric 2D tan((N_p-1) inc/2) or the paper's 2D tan(N_p/4)")
-    g.add_argument("--iso-threshold", type=float, default=6400.0, help="ISO at or above which thermal is used")
-    g.add_argument("--weights", help="RGB detector weights (default: shipped)")
     g.add_argument("--no-images", action="store_true", help="log boxes and trajectories only (tiny .rrd files)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run, passthrough=False)

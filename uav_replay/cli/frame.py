@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from uav_replay.cli.run import add_pipeline_arguments
 from uav_replay.errors import OutputExistsError
 
 
@@ -22,12 +23,7 @@ def register(subparsers) -> None:
     p.add_argument("--stream", choices=("rgb", "thermal"), default="rgb")
     p.add_argument("-o", "--output", required=True, help="output folder")
     p.add_argument("--start", type=float, help="replay from here (seconds); use the same value as for run")
-    p.add_argument("--config", help="TOML config, as for run")
-    p.add_argument("--cameras", default="rgb,thermal", help="cameras processed on the way (as for run)")
-    p.add_argument("--method", choices=("geometric", "paper"), default="geometric")
-    p.add_argument("--lidar-length", choices=("geometric", "paper"), default="geometric")
-    p.add_argument("--iso-threshold", type=float, default=6400.0)
-    p.add_argument("--weights", help="RGB detector weights (default: shipped)")
+    add_pipeline_arguments(p)
     p.add_argument("--force", action="store_true", help="overwrite files in an existing output folder")
     p.set_defaults(func=run)
 

@@ -23,6 +23,19 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def add_pipeline_arguments(p) -> None:
+    """The options that decide what the pipeline computes; ``run``, ``frame`` and ``batch`` share
+    them (``frame`` must see the same ones as ``run`` to reproduce its numbers)."""
+    p.add_argument("--config", help="TOML config ([topics], [clock.<sensor>], [sync], [check])")
+    p.add_argument("--cameras", default="rgb,thermal", help="cameras to process: rgb,thermal")
+    p.add_argument("--method", choices=("geometric", "paper"), default="geometric",
+                   help="localization reported as the headline (both are always computed)")
+    p.add_argument("--lidar-length", choices=("geometric", "paper"), default="geometric",
+                   help="object length L from N_p beams: geometric 2D tan((N_p-1) inc/2) or the paper's 2D tan(N_p/4)")
+    p.add_argument("--iso-threshold", type=float, default=6400.0, help="ISO at or above which thermal is used")
+    p.add_argument("--weights", help="RGB detector weights (default: shipped)")
+
+
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("recording", nargs="+", help="MCAP file(s) or a rosbag2 folder")
     p.add_argument("-o", "--output", help="output .rrd (default: RECORDING with .rrd)")
@@ -30,16 +43,9 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--start", type=float, help="start, seconds from the recording's start")
     p.add_argument("--end", type=float, help="end, seconds from the recording's start")
     p.add_argument("--rate", type=float, default=0.0, help="1.0 paces in real time; 0 = as fast as possible")
-    p.add_argument("--config", help="TOML config ([topics], [clock.<sensor>], [sync], [check])")
-    p.add_argument("--cameras", default="rgb,thermal", help="cameras to process: rgb,thermal")
+    add_pipeline_arguments(p)
     p.add_argument("--every", type=int, default=1, help="process every N-th frame of each camera")
     p.add_argument("--workers", type=int, default=1, help="threads decoding frames ahead of the pipeline (0 = inline)")
-    p.add_argument("--method", choices=("geometric", "paper"), default="geometric",
-                   help="localization reported as the headline (both are always computed)")
-    p.add_argument("--lidar-length", choices=("geometric", "paper"), default="geometric",
-                   help="object length L from N_p beams: geometric 2D tan((N_p-1) inc/2) or the paper's 2D tan(N_p/4)")
-    p.add_argument("--iso-threshold", type=float, default=6400.0, help="ISO at or above which thermal is used")
-    p.add_argument("--weights", help="RGB detector weights (default: shipped)")
     p.add_argument("--no-images", action="store_true", help="log boxes and trajectories only (tiny .rrd)")
     p.add_argument("--motion", action="store_true",
                    help="estimate clock offsets to VICON from motion (as check --motion) and apply them first")
