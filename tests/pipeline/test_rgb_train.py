@@ -40,7 +40,8 @@ FAST = TrainParams(steps=12, batch_size=2, patch_px=160, warmup_steps=0, lr=2e-3
 
 def test_patch_keeps_the_box_on_the_drone(samples: list[TrainSample]) -> None:
     """A drone crop contains the (scaled, maybe flipped) box, and the box covers the white body."""
-    p = TrainParams(patch_px=160, p_drone_crop=1.0, noise_std_max=0.0, gain_range=(1.0, 1.0), contrast_jitter=0.0)
+    p = TrainParams(patch_px=160, p_drone_crop=1.0, noise_std_max=0.0, gain_range=(1.0, 1.0), contrast_jitter=0.0,
+                    p_dim=0.0)
     rng = np.random.default_rng(0)
     s = samples[0]
     for _ in range(10):

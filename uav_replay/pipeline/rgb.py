@@ -50,6 +50,12 @@ class RgbArch:
     :param box_batch_size_per_image: RoIs sampled per image for the box-head loss.
     :param rpn_pre_nms_top_n_train / rpn_post_nms_top_n_train: proposals kept while training
         (inference counts are :class:`RgbParams` settings).
+    :param exposure_target: the network sees every input brightened so its 99th-percentile
+        level reaches this (8-bit; gain >= 1, at most ``exposure_max_gain``; 0 = off, what
+        weights saved before this setting existed were trained with). The iPhone's auto-exposure
+        lags a lights-off by about half a second: frames then are nearly black while ISO is still
+        below the thermal switch, and the drone is plain to see once brightened.
+    :param exposure_max_gain: the largest brightening gain.
     """
 
     feature_channels: int = 96
@@ -62,6 +68,8 @@ class RgbArch:
     box_batch_size_per_image: int = 64
     rpn_pre_nms_top_n_train: int = 600
     rpn_post_nms_top_n_train: int = 300
+    exposure_target: float = 180.0
+    exposure_max_gain: float = 16.0
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -74,6 +82,7 @@ class RgbArch:
             raise PipelineError(f"detector weights name unknown architecture keys {sorted(unknown)}; "
                                 f"expected a subset of {sorted(known)}")
         kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        kw.setdefault("exposure_target", 0.0)  # weights from before exposure normalisation existed
         return RgbArch(**kw)
 
 
@@ -207,6 +216,31 @@ def image_to_tensor(image_bgr: np.ndarray) -> Any:
     return torch.from_numpy(rgb).float().div_(255.0)
 
 
+def network_input(image_bgr: np.ndarray, arch: RgbArch) -> Any:
+    """What the network is fed, in training and at inference alike: the image brightened by
+    :func:`normalise_exposure` as ``arch`` says, as a ``(3, H, W)`` RGB tensor on [0, 1]."""
+    return image_to_tensor(normalise_exposure(image_bgr, target=arch.exposure_target,
+                                              max_gain=arch.exposure_max_gain))
+
+
+def normalise_exposure(image_bgr: np.ndarray, *, target: float, max_gain: float) -> np.ndarray:
+    """Brighten a dim image so its 99th-percentile level reaches ``target`` (8-bit levels).
+
+    The gain is ``clip(target / p99, 1, max_gain)``, the percentile taken over every 4th pixel's
+    brightest channel; a frame already that bright is returned as it is (same array). Pure
+    gain, saturating at 255: noise grows with the signal, as it does with a longer exposure.
+
+    :param image_bgr: ``(H, W, 3) uint8``. :param target: 0 disables it.
+    """
+    if target <= 0:
+        return image_bgr
+    level = float(np.percentile(image_bgr[::4, ::4].max(axis=2), 99.0))
+    gain = min(max_gain, target / max(level, 1.0))
+    if gain <= 1.0:
+        return image_bgr
+    return cv2.convertScaleAbs(image_bgr, alpha=gain)
+
+
 def search_window(predicted_xyxy_px: np.ndarray, image_shape: tuple[int, ...], *, crop_px: int,
                   crop_context: float) -> np.ndarray:
     """The square window searched around a predicted box, clipped to the image.
@@ -314,7 +348,7 @@ class RgbDetector:
         import torch
 
         with torch.inference_mode():
-            out = self.model([image_to_tensor(image_bgr).to(self.device)])[0]
+            out = self.model([network_input(image_bgr, self.arch).to(self.device)])[0]
         return out["boxes"].float().cpu().numpy().reshape(-1, 4), out["scores"].float().cpu().numpy().reshape(-1)
 
     def detect(self, image_bgr: np.ndarray, *, roi_xyxy: np.ndarray | None = None) -> RgbResult:

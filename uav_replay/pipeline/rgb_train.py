@@ -4,8 +4,10 @@ Each step draws a batch of square patches (``patch_px``) from the samples, at th
 detector meets at inference: most patches are crops around a labelled drone (the track-guided
 window), the rest random crops of any frame, so backgrounds, frames without the drone and dark
 frames (negatives: samples with no boxes) teach it what not to fire on. Augmentation: image
-scale (log-uniform in ``scale_range``), horizontal flip, brightness/contrast gain and sensor
-noise (stronger on dark frames).
+scale (log-uniform in ``scale_range``), horizontal flip, brightness/contrast gain, dimming
+(the half second after a lights-off, when auto-exposure has not caught up: a nearly black 8-bit
+frame that the network sees brightened, see :func:`uav_replay.pipeline.rgb.normalise_exposure`)
+and sensor noise (stronger on dark frames).
 
 Deterministic for a seed on CPU: every random draw comes from an ``np.random.Generator`` made
 from the seed, and torch's own draws (weight init, the RPN/RoI samplers) run under
@@ -23,7 +25,7 @@ import cv2
 import numpy as np
 
 from uav_replay.geometry import box_iou_xyxy
-from uav_replay.pipeline.rgb import RgbArch, RgbDetector, build_model, image_to_tensor, set_threads
+from uav_replay.pipeline.rgb import RgbArch, RgbDetector, build_model, network_input, set_threads
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,6 +66,8 @@ class TrainParams:
     :param max_box_fraction: crops around the drone keep its box under this fraction of the patch.
     :param p_flip: horizontal flip probability.
     :param gain_range: brightness gain; contrast is jittered by +-``contrast_jitter``.
+    :param p_dim / dim_range: probability that a patch is dimmed, and the dimming gain range
+        (applied in 8-bit, so the quantisation of a dim JPEG is there too).
     :param noise_std_max: max Gaussian noise std (8-bit levels) on lit frames; dark ones get up to 2x.
     :param min_visible: a box cut by the patch border is kept when this fraction of it stays inside.
     :param bn_recalib_batches: after the last step, BatchNorm statistics are recomputed over this
@@ -86,6 +90,8 @@ class TrainParams:
     p_flip: float = 0.5
     gain_range: tuple[float, float] = (0.6, 1.4)
     contrast_jitter: float = 0.2
+    p_dim: float = 0.15
+    dim_range: tuple[float, float] = (0.04, 0.3)
     noise_std_max: float = 8.0
     min_visible: float = 0.5
     bn_recalib_batches: int = 50
@@ -169,6 +175,8 @@ def _photometric(patch: np.ndarray, rng: np.random.Generator, p: TrainParams, *,
     contrast = 1.0 + rng.uniform(-p.contrast_jitter, p.contrast_jitter)
     mean = float(x.mean())
     x = (x - mean) * contrast + mean * gain
+    if rng.random() < p.p_dim:
+        x = np.round(np.clip(x, 0, 255) * rng.uniform(*p.dim_range))
     noise_std = rng.uniform(0, p.noise_std_max) * (2.0 if dark else 1.0)
     if noise_std > 0.5:
         x += rng.normal(0.0, noise_std, size=x.shape).astype(np.float32)
@@ -224,7 +232,7 @@ def train_detector(samples: Sequence[TrainSample], *, params: TrainParams = Trai
             images, targets = [], []
             for i in idx:
                 patch, boxes = make_patch(samples[int(i)], rng, params)
-                images.append(image_to_tensor(patch).to(device))
+                images.append(network_input(patch, arch).to(device))
                 targets.append({"boxes": torch.from_numpy(boxes).to(device),
                                 "labels": torch.ones(len(boxes), dtype=torch.int64, device=device)})
             loss_dict = model(images, targets)
@@ -239,13 +247,13 @@ def train_detector(samples: Sequence[TrainSample], *, params: TrainParams = Trai
                 parts.setdefault(k, np.zeros(params.steps))[step] = v
             if progress is not None:
                 progress(step, {"loss": losses[step], **values}, model)
-        recalibrate_batchnorm(model, samples, params=params, rng=rng, batches=params.bn_recalib_batches,
-                              device=device)
+        recalibrate_batchnorm(model, samples, params=params, arch=arch, rng=rng,
+                              batches=params.bn_recalib_batches, device=device)
         state = {k: v.detach().to("cpu").clone() for k, v in model.state_dict().items()}
     return TrainResult(arch, params, state, losses, parts)
 
 
-def recalibrate_batchnorm(model: Any, samples: Sequence[TrainSample], *, params: TrainParams,
+def recalibrate_batchnorm(model: Any, samples: Sequence[TrainSample], *, params: TrainParams, arch: RgbArch,
                           rng: np.random.Generator, batches: int, device: str = "cpu") -> None:
     """Recompute every BatchNorm's running mean/var from ``batches`` batches of training patches.
 
@@ -265,7 +273,7 @@ def recalibrate_batchnorm(model: Any, samples: Sequence[TrainSample], *, params:
     with torch.no_grad():
         for _ in range(batches):
             idx = rng.integers(len(samples), size=params.batch_size)
-            images = [image_to_tensor(make_patch(samples[int(i)], rng, params)[0]).to(device) for i in idx]
+            images = [network_input(make_patch(samples[int(i)], rng, params)[0], arch).to(device) for i in idx]
             batch, _ = model.transform(images)
             model.backbone(batch.tensors)
     for m, mom in zip(bns, saved):
