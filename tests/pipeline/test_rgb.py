@@ -11,7 +11,7 @@ import pytest
 from uav_replay.errors import PipelineError
 from uav_replay.geometry import box_iou_xyxy
 from uav_replay.pipeline.rgb import (RgbArch, RgbDetector, RgbParams, build_model, choose_candidate,
-                                     make_weights_payload, search_window)
+                                     make_weights_payload, normalise_exposure, search_window)
 from uav_replay.replay.weights import default_weights_path, load_detector
 
 
@@ -44,6 +44,31 @@ def test_search_window_is_centred_clipped_and_grows_with_the_box() -> None:
                                   [800, 300, 1200, 700])  # 2 x 200 px box: 400 px window
     np.testing.assert_array_equal(search_window(np.array([0, 0, 900, 900]), shape, crop_px=320, crop_context=2.0),
                                   [0, 0, 1800, 1080])
+
+
+def test_exposure_normalisation_brightens_dim_frames_only() -> None:
+    rng = np.random.default_rng(0)
+    dim = rng.integers(0, 12, size=(120, 160, 3), dtype=np.uint8)
+    dim[40:60, 50:90] = 15  # a faint drone
+    out = normalise_exposure(dim, target=180.0, max_gain=16.0)
+    p99 = np.percentile(dim[::4, ::4].max(axis=2), 99.0)
+    gain = 180.0 / p99
+    np.testing.assert_allclose(out.astype(float), np.clip(np.round(dim * gain), 0, 255), atol=1.0)
+    assert abs(float(np.percentile(out[::4, ::4].max(axis=2), 99.0)) - 180.0) <= gain  # reaches the target
+    lit = rng.integers(0, 256, size=(120, 160, 3), dtype=np.uint8)
+    assert normalise_exposure(lit, target=180.0, max_gain=16.0) is lit  # already bright: untouched
+    black = np.zeros((8, 8, 3), np.uint8)
+    black[0, 0] = 2
+    assert normalise_exposure(black, target=180.0, max_gain=16.0).max() == 32  # capped at max_gain
+    assert normalise_exposure(dim, target=0.0, max_gain=16.0) is dim  # off
+
+
+def test_weights_from_before_exposure_normalisation_load_without_it() -> None:
+    d = RgbArch().to_dict()
+    assert d["exposure_target"] > 0  # new training runs use it
+    del d["exposure_target"], d["exposure_max_gain"]
+    old = RgbArch.from_dict(d)
+    assert old.exposure_target == 0.0  # the net was trained on unbrightened frames: feed it those
 
 
 def test_architecture_builds_small_and_runs_at_native_scale() -> None:

@@ -1,5 +1,6 @@
-"""``viz.review`` / ``viz.rrd`` / ``viz.session`` cost cuts: scalars sent as columns, a ``Clear`` only
-after something was shown, the clock fitted from the check's stamps. Read back with the Rerun SDK."""
+"""``viz.review`` / ``viz.rrd`` / ``viz.session`` cost cuts: every per-frame entity sent as columns, an
+empty row only after something was shown, the clock fitted from the check's stamps. Read back with
+the Rerun SDK."""
 
 from __future__ import annotations
 
@@ -39,11 +40,13 @@ def test_scalar_columns_round_trip(tmp_path) -> None:
     path = tmp_path / "s.rrd"
     rec = rrd.new_recording("test-scalars")
     rec.save(path)
-    cols = rrd.ScalarColumns(rec, max_rows=3)  # the 4th row forces a second send
+    cols = rrd.Columns(rec, max_rows=3)  # the 4th row forces a second send
     t0 = 1_700_000_000_000_000_000
     for i, v in enumerate([1.5, -2.0, 3.25, 4.0]):
-        cols.add("metrics/x", t0 + i * 33_000_000, v, modality="thermal", frame=10 + i)
-    cols.add("metrics/y", t0 + 7, 9.0)  # no frame: the time timeline only
+        cols.set_time(t0 + i * 33_000_000, modality="thermal", frame=10 + i)
+        rrd.log_scalar(cols, "metrics/x", v)
+    cols.set_time(t0 + 7)  # no frame: the time timeline only
+    rrd.log_scalar(cols, "metrics/y", 9.0)
     cols.flush()
     rec.flush()
     del rec, cols
@@ -72,9 +75,7 @@ def test_viewer_shows_exactly_the_pipeline_boxes_at_every_frame(batched_run) -> 
     for kind, attr in (("detection", "detection_xyxy_px"), ("truth", "truth_xyxy_px")):
         entity = paths.boxes_path("thermal", kind)
         times, values = readback.column(res.rrd, entity, "Boxes2D:half_sizes")
-        c_times, c_values = readback.column(res.rrd, entity, "Clear:is_recursive")
-        rows = sorted([(t, True) for t, v in zip(times, values) if v]
-                      + [(t, False) for t, v in zip(c_times, c_values) if v is not None])
+        rows = [(t, bool(v)) for t, v in zip(times, values)]  # a row of no boxes = nothing shown
         want = [getattr(f, attr) is not None for f in frames]
         # frames sharing one time (duplicated messages in the recording) are ordered by row, not by
         # time: compare the viewer's state at the times only one frame has
@@ -82,7 +83,7 @@ def test_viewer_shows_exactly_the_pipeline_boxes_at_every_frame(batched_run) -> 
         single = [i for i, f in enumerate(frames) if count[f.t_ns] == 1]
         shown = [bool(_latest([r[0] for r in rows], [r[1] for r in rows], frames[i].t_ns)) for i in single]
         assert len(single) > 50 and shown == [want[i] for i in single], kind
-        # a Clear only where something was shown just before: one per visible -> empty transition
+        # an empty row only where something was shown just before: one per visible -> empty transition
         clears = [t for t, on in rows if not on]
         transitions = [f.t_ns for f, a, b in zip(frames[1:], want, want[1:]) if a and not b]
         assert clears == transitions, kind

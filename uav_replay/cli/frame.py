@@ -59,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
         rrd.save(rec, tmp, review_blueprint())
         logger = ReviewLogger(rec, runner)
         logger.log_frame(fr)
+        logger.finish()
         rec.flush()
         del logger, rec
     import gc

@@ -19,19 +19,18 @@ class ReviewLogger:
     """Stateful logger for one run: static calibration once, then every frame.
 
     :param images: log camera images (False = boxes and trajectories only: a tiny ``.rrd``).
-    :param batch_scalars: buffer the per-frame scalars (errors, ISO, modality, latencies) and send
-        them as columns (much cheaper than one ``log`` each); :meth:`finish` sends the rest, so a
-        caller that never calls it must leave this False.
 
-    Empty boxes / cluster sets are logged as a ``Clear`` only when something was shown before (what
-    the viewer displays at any time is the same; the ``Clear`` per empty entity per frame is not).
+    Per-frame data is buffered and sent as columns (:class:`uav_replay.viz.rrd.Columns`, far cheaper
+    than one ``log`` per entity per frame); :meth:`finish` sends the rest and must be called.
+    An empty box / cluster set is logged (as a row of none) only when something was shown before:
+    what the viewer displays at any time is the same, the row per empty entity per frame is not.
     """
 
-    def __init__(self, rec, runner: Runner, *, images: bool = True, batch_scalars: bool = False) -> None:
+    def __init__(self, rec, runner: Runner, *, images: bool = True) -> None:
         self.rec = rec
         self.runner = runner
         self.images = images
-        self._columns = rrd.ScalarColumns(rec) if batch_scalars else None
+        self.cols = rrd.Columns(rec)
         self._shown: set[str] = set()  # entities whose latest logged value is non-empty
         self._static_done: set[str] = set()
         self._rig_done = False
@@ -61,10 +60,10 @@ class ReviewLogger:
         if not self.images:
             return
         if isinstance(frame, CompressedImageRecord):
-            rrd.log_jpeg(self.rec, fr.camera, frame.data)
+            rrd.log_jpeg(self.cols, fr.camera, frame.data)
         elif isinstance(frame, RawImageRecord):
             img = frame.to_array()
-            rrd.log_mono_image(self.rec, fr.camera, img if img.ndim == 2 else img[..., 0])
+            rrd.log_mono_image(self.cols, fr.camera, img if img.ndim == 2 else img[..., 0])
 
     def _changed(self, path: str, empty: bool) -> bool:
         """Whether an (empty or not) value at ``path`` needs logging: empty only after a non-empty one."""
@@ -79,7 +78,7 @@ class ReviewLogger:
     def _boxes(self, fr: FrameResult, kind: str, boxes, *, class_id: int, labels) -> None:
         boxes = np.zeros((0, 4)) if boxes is None else np.asarray(boxes).reshape(-1, 4)
         if self._changed(paths.boxes_path(fr.camera, kind), len(boxes) == 0):
-            rrd.log_boxes(self.rec, fr.camera, kind, boxes, class_id=class_id, labels=labels)
+            rrd.log_boxes(self.cols, fr.camera, kind, boxes, class_id=class_id, labels=labels)
 
     def log_boxes(self, fr: FrameResult) -> None:
         # Only the chosen detection carries text (its score); candidates, the track prediction and
@@ -100,53 +99,50 @@ class ReviewLogger:
         h, w = (calib.height, calib.width) if calib is not None else (y2, x2)
         full = np.zeros((h, w), np.uint8)
         full[y1:y2, x1:x2] = th.mask[: y2 - y1, : x2 - x1]
-        rrd.log_mask(self.rec, full)
+        rrd.log_mask(self.cols, full)
 
     def log_lidar(self, fr: FrameResult) -> None:
         if fr.lidar is None or not fr.lidar_is_new:
             return
         lf = fr.lidar
-        rrd.log_scan(self.rec, lf.points_lidar_m, lf.cluster_ids)
+        rrd.log_scan(self.cols, lf.points_lidar_m, lf.cluster_ids)
         cl = lf.result.clusters
         if self._changed(paths.LIDAR_CLUSTERS, len(cl) == 0):
-            rrd.log_clusters(self.rec, np.array([c.centre_lidar_m for c in cl]).reshape(-1, 3),
+            rrd.log_clusters(self.cols, np.array([c.centre_lidar_m for c in cl]).reshape(-1, 3),
                              [f"D {c.mean_range_m:.2f} m  L {c.length_m:.2f} m  N {c.n_points}" for c in cl])
 
     def log_positions(self, fr: FrameResult) -> None:
         if fr.truth_m is not None:
-            rrd.log_point(self.rec, paths.VICON_DRONE, fr.truth_m, source="truth", label="VICON")
+            rrd.log_point(self.cols, paths.VICON_DRONE, fr.truth_m)
             if fr.camera == self.runner.cameras[0]:
                 self.truth_track.append(fr.truth_m)
         if fr.position_m is not None:
-            rrd.log_point(self.rec, paths.estimate_path(fr.camera), fr.position_m, source=fr.camera)
+            rrd.log_point(self.cols, paths.estimate_path(fr.camera), fr.position_m)
             self.tracks[fr.camera].append(fr.position_m)
         if fr.fused_m is not None:
-            rrd.log_point(self.rec, paths.estimate_path("fused"), fr.fused_m, source="fused")
+            rrd.log_point(self.cols, paths.estimate_path("fused"), fr.fused_m)
             self.tracks["fused"].append(fr.fused_m)
 
-    def _scalar(self, fr: FrameResult, path: str, value: float) -> None:
-        if self._columns is None:
-            rrd.log_scalar(self.rec, path, value)
-        else:
-            self._columns.add(path, fr.t_ns, value, modality=fr.camera, frame=fr.index)
+    def _scalar(self, path: str, value: float) -> None:
+        rrd.log_scalar(self.cols, path, value)
 
     def log_metrics(self, fr: FrameResult) -> None:
         if fr.truth_m is not None:
             for source, p in ((fr.camera, fr.position_m), ("fused", fr.fused_m)):
                 if p is not None:
                     for i, ax in enumerate("xyz"):
-                        self._scalar(fr, paths.error_path(source, ax), float(p[i] - fr.truth_m[i]))
+                        self._scalar(paths.error_path(source, ax), float(p[i] - fr.truth_m[i]))
         if fr.camera == "rgb" and fr.bundle.iso is not None:
-            self._scalar(fr, paths.METRIC_ISO, fr.bundle.iso)
+            self._scalar(paths.METRIC_ISO, fr.bundle.iso)
         if fr.modality is not None:
-            self._scalar(fr, paths.METRIC_MODALITY, 0.0 if fr.modality.modality == "rgb" else 1.0)
+            self._scalar(paths.METRIC_MODALITY, 0.0 if fr.modality.modality == "rgb" else 1.0)
         for stage, ms in fr.latency_ms.items():
-            self._scalar(fr, paths.latency_path(stage), ms)
+            self._scalar(paths.latency_path(stage), ms)
 
     def log_frame(self, fr: FrameResult) -> None:
         """Everything of one frame, at its common-clock time and camera frame index."""
         self.log_static(fr)
-        rrd.set_frame_time(self.rec, fr.t_ns, modality=fr.camera, frame=fr.index)
+        self.cols.set_time(fr.t_ns, modality=fr.camera, frame=fr.index)
         self.log_image(fr)
         self.log_boxes(fr)
         self.log_mask(fr)
@@ -166,8 +162,7 @@ class ReviewLogger:
 
     def finish(self) -> None:
         """Buffered scalars, then whole trajectories as static line strips (truth and each estimate)."""
-        if self._columns is not None:
-            self._columns.flush()
+        self.cols.flush()
         rrd.log_trajectory(self.rec, paths.VICON_TRAJECTORY, np.array(self.truth_track), source="truth")
         for source, pts in self.tracks.items():
             rrd.log_trajectory(self.rec, paths.estimate_trajectory_path(source), np.array(pts), source=source)

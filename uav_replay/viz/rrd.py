@@ -60,6 +60,19 @@ def log_static_styling(rec: rr.RecordingStream) -> None:
             rec.log(paths.error_path(source, axis), rr.SeriesLines(colors=SOURCE_COLOURS[source],
                                                                     names=f"{source} {axis}"), static=True)
     rec.log(paths.METRIC_ISO, rr.SeriesLines(colors=(200, 200, 200, 255), names="ISO"), static=True)
+    # What does not change from frame to frame is static, so the per-frame columns hold only data.
+    for modality in paths.CAMERAS:
+        for kind in ("candidates", "detection", "track", "truth"):
+            rec.log(paths.boxes_path(modality, kind), rr.Boxes2D.from_fields(show_labels=kind == "detection"),
+                    static=True)
+    rec.log(paths.mask_path(), rr.SegmentationImage.from_fields(opacity=0.35), static=True)
+    rec.log(paths.LIDAR_SCAN, rr.Points3D.from_fields(radii=0.02), static=True)
+    rec.log(paths.LIDAR_CLUSTERS, rr.Points3D.from_fields(radii=0.06, colors=(255, 80, 80, 255)), static=True)
+    rec.log(paths.VICON_DRONE, rr.Points3D.from_fields(radii=0.05, colors=SOURCE_COLOURS["truth"], labels=["VICON"]),
+            static=True)
+    for source in ("rgb", "thermal", "fused"):
+        rec.log(paths.estimate_path(source), rr.Points3D.from_fields(radii=0.05, colors=SOURCE_COLOURS[source]),
+                static=True)
 
 
 def log_rig_pose(rec: rr.RecordingStream, T_world_rig: np.ndarray, *, static: bool = True) -> None:
@@ -81,70 +94,64 @@ def log_lidar_mount(rec: rr.RecordingStream, T_rig_lidar: np.ndarray) -> None:
     rec.log(paths.LIDAR, rr.Transform3D(translation=T_rig_lidar[:3, 3], mat3x3=T_rig_lidar[:3, :3]), static=True)
 
 
-def log_jpeg(rec: rr.RecordingStream, modality: str, jpeg: bytes) -> None:
+def log_jpeg(cols: "Columns", modality: str, jpeg: bytes) -> None:
     """A compressed camera frame, logged as-is (never re-encoded)."""
-    rec.log(paths.image_path(modality), rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))
+    cols.add(paths.image_path(modality), rr.EncodedImage, blob=jpeg, media_type="image/jpeg")
 
 
-def log_mono_image(rec: rr.RecordingStream, modality: str, image_u8: np.ndarray) -> None:
+def log_mono_image(cols: "Columns", modality: str, image_u8: np.ndarray) -> None:
     """A raw 8-bit frame (thermal), logged as a greyscale image."""
-    rec.log(paths.image_path(modality), rr.Image(image_u8, color_model="L"))
+    h, w = image_u8.shape[:2]
+    cols.add(paths.image_path(modality), rr.Image, buffer=np.ascontiguousarray(image_u8).tobytes(),
+             format=rr.components.ImageFormat(width=w, height=h, color_model="L", channel_datatype="U8"))
 
 
-def log_mask(rec: rr.RecordingStream, mask: np.ndarray | None) -> None:
-    """The thermal binary mask as a segmentation overlay (class 1 = foreground)."""
-    if mask is None:
-        rec.log(paths.mask_path(), rr.Clear(recursive=False))
-        return
-    rec.log(paths.mask_path(), rr.SegmentationImage(mask.astype(np.uint8), opacity=0.35))
+def log_mask(cols: "Columns", mask: np.ndarray) -> None:
+    """The thermal binary mask as a segmentation overlay (class 1 = foreground; opacity is static)."""
+    h, w = mask.shape[:2]
+    cols.add(paths.mask_path(), rr.SegmentationImage, buffer=np.ascontiguousarray(mask, np.uint8).tobytes(),
+             format=rr.components.ImageFormat(width=w, height=h, channel_datatype="U8"))
 
 
-def log_boxes(rec: rr.RecordingStream, modality: str, kind: str, boxes_xyxy_px: np.ndarray, *,
+def log_boxes(cols: "Columns", modality: str, kind: str, boxes_xyxy_px: np.ndarray, *,
               class_id: int, labels: Sequence[str] | None = None) -> None:
-    """Boxes of one kind on a camera image; an empty array clears them for this time.
+    """Boxes of one kind on a camera image; an empty array shows none from this time on.
 
-    Without ``labels`` no text is drawn (the class colour says what the box is), which keeps
-    overlapping detection / track / truth boxes readable.
+    Without ``labels`` no text is drawn (the class colour says what the box is; ``show_labels``
+    is static per kind), which keeps overlapping detection / track / truth boxes readable.
     """
-    boxes = np.asarray(boxes_xyxy_px, np.float32).reshape(-1, 4)
-    path = paths.boxes_path(modality, kind)
-    if len(boxes) == 0:
-        rec.log(path, rr.Clear(recursive=False))
-        return
-    rec.log(path, rr.Boxes2D(array=boxes, array_format=rr.Box2DFormat.XYXY, class_ids=[class_id] * len(boxes),
-                             labels=list(labels) if labels is not None else None,
-                             show_labels=labels is not None))
+    b = np.asarray(boxes_xyxy_px, np.float32).reshape(-1, 4)
+    parts = {"centers": (b[:, :2] + b[:, 2:]) / 2, "half_sizes": (b[:, 2:] - b[:, :2]) / 2,
+             "class_ids": np.full(len(b), class_id, np.uint16)}
+    if labels is not None or kind == "detection":
+        parts["labels"] = list(labels or [])
+    cols.add_instances(paths.boxes_path(modality, kind), rr.Boxes2D, len(b), **parts)
 
 
-def log_scan(rec: rr.RecordingStream, points_lidar_m: np.ndarray, cluster_ids: np.ndarray) -> None:
+_SCAN_PALETTE = np.array([(255, 80, 80, 255), (80, 200, 255, 255), (255, 220, 60, 255), (120, 255, 120, 255),
+                          (255, 120, 255, 255)], np.uint8)
+
+
+def log_scan(cols: "Columns", points_lidar_m: np.ndarray, cluster_ids: np.ndarray) -> None:
     """Scan points in the lidar frame, coloured by cluster (-1 = background, grey)."""
     pts = np.asarray(points_lidar_m, np.float32).reshape(-1, 3)
     ids = np.asarray(cluster_ids).reshape(-1)
     colours = np.full((len(pts), 4), (120, 120, 120, 255), np.uint8)
-    palette = np.array([(255, 80, 80, 255), (80, 200, 255, 255), (255, 220, 60, 255), (120, 255, 120, 255),
-                        (255, 120, 255, 255)], np.uint8)
     fg = ids >= 0
-    colours[fg] = palette[ids[fg] % len(palette)]
-    rec.log(paths.LIDAR_SCAN, rr.Points3D(pts, colors=colours, radii=0.02))
+    colours[fg] = _SCAN_PALETTE[ids[fg] % len(_SCAN_PALETTE)]
+    cols.add_instances(paths.LIDAR_SCAN, rr.Points3D, len(pts), positions=pts, colors=colours)
 
 
-def log_clusters(rec: rr.RecordingStream, centres_lidar_m: np.ndarray, labels: Sequence[str]) -> None:
-    """Cluster centres with their D and L (labels such as ``"D 4.12 m  L 0.31 m"``)."""
+def log_clusters(cols: "Columns", centres_lidar_m: np.ndarray, labels: Sequence[str]) -> None:
+    """Cluster centres with their D and L (labels such as ``"D 4.12 m  L 0.31 m"``); none = empty."""
     c = np.asarray(centres_lidar_m, np.float32).reshape(-1, 3)
-    if len(c) == 0:
-        rec.log(paths.LIDAR_CLUSTERS, rr.Clear(recursive=False))
-        return
-    rec.log(paths.LIDAR_CLUSTERS, rr.Points3D(c, radii=0.06, labels=list(labels), colors=(255, 80, 80, 255)))
+    cols.add_instances(paths.LIDAR_CLUSTERS, rr.Points3D, len(c), positions=c, labels=list(labels)[:len(c)])
 
 
-def log_point(rec: rr.RecordingStream, path: str, position_m: np.ndarray | None, *, source: str,
-              label: str | None = None) -> None:
-    """A current 3D position (truth or an estimate); None clears it for this time."""
-    if position_m is None:
-        rec.log(path, rr.Clear(recursive=False))
-        return
-    rec.log(path, rr.Points3D([np.asarray(position_m, np.float32)], radii=0.05, colors=SOURCE_COLOURS[source],
-                              labels=[label] if label else None))
+def log_point(cols: "Columns", path: str, position_m: np.ndarray | None) -> None:
+    """A current 3D position (truth or an estimate; colour, size and label are static); None = none shown."""
+    p = np.zeros((0, 3), np.float32) if position_m is None else np.asarray(position_m, np.float32).reshape(1, 3)
+    cols.add_instances(path, rr.Points3D, len(p), positions=p)
 
 
 def log_trajectory(rec: rr.RecordingStream, path: str, positions_m: np.ndarray, *, source: str) -> None:
@@ -155,51 +162,105 @@ def log_trajectory(rec: rr.RecordingStream, path: str, positions_m: np.ndarray, 
         rec.log(path, rr.LineStrips3D([p], colors=SOURCE_COLOURS[source], radii=0.008), static=True)
 
 
-def log_scalar(rec: rr.RecordingStream, path: str, value: float) -> None:
-    rec.log(path, rr.Scalars(float(value)))
+def log_scalar(cols: "Columns", path: str, value: float) -> None:
+    cols.add(path, rr.Scalars, scalars=float(value))
 
 
-class ScalarColumns:
-    """Scalar samples buffered per (entity, camera) and sent as columns (``send_columns``).
+class Columns:
+    """Temporal rows buffered per entity and sent as columns (``send_columns``), not one ``log`` each.
 
-    One ``rec.log`` per scalar costs ~0.1-0.3 ms in the SDK (a dozen a frame: error x/y/z, ISO,
-    modality, stage latencies); a column of hundreds of rows costs about the same as one. Rows carry
-    the ``time`` timeline and their camera's ``<camera>_frame`` index. At most ``max_rows`` rows are
-    held (memory stays fixed); call :meth:`flush` before the recording is closed.
+    One ``rec.log`` costs ~0.1-0.4 ms in the SDK whatever it holds, and a frame logs about twenty
+    (image, mask, four box kinds, scan, clusters, three points, a dozen scalars); a column of
+    hundreds of rows costs about as much as one. That is the difference between the sink taking
+    about half of a thermal run's wall time and a small share of it.
+
+    Usage mirrors the SDK: :meth:`set_time`, then :meth:`add` (one instance a row: images,
+    scalars) or :meth:`add_instances` (boxes, points: any number a row, zero = none shown).
+    Rows carry the ``time`` timeline and, when given, their camera's ``<camera>_frame`` index.
+    At most ``max_rows`` rows or ``max_bytes`` of blobs are held (memory stays fixed);
+    :meth:`flush` before the recording is closed.
     """
 
-    def __init__(self, rec: rr.RecordingStream, *, max_rows: int = 2048) -> None:
+    def __init__(self, rec: rr.RecordingStream, *, max_rows: int = 4096, max_bytes: int = 48_000_000) -> None:
         self.rec = rec
         self.max_rows = max_rows
-        self._rows: dict[tuple[str, str | None], tuple[list[int], list[int], list[float]]] = {}
+        self.max_bytes = max_bytes
+        self._rows: dict[tuple[str, type, str | None], _Rows] = {}
         self._n = 0
+        self._bytes = 0
+        self._t_ns = 0
+        self._modality: str | None = None
+        self._frame: int | None = None
 
-    def add(self, path: str, t_ns: int, value: float, *, modality: str | None = None, frame: int | None = None) -> None:
-        """One sample at common-clock ``t_ns`` (ns); ``modality`` / ``frame`` set its frame timeline."""
-        key = (path, modality if frame is not None else None)
+    def set_time(self, t_ns: int, *, modality: str | None = None, frame: int | None = None) -> None:
+        """Common-clock ``t_ns`` (ns) and, for a camera frame, its modality and frame index."""
+        self._t_ns = int(t_ns)
+        self._modality, self._frame = (modality, int(frame)) if modality is not None and frame is not None \
+            else (None, None)
+
+    def add(self, path: str, archetype: type, **components) -> None:
+        """One row of a single-instance archetype (``rr.Image``, ``rr.Scalars``...), one value per component."""
+        self._row(path, archetype, None, components)
+
+    def add_instances(self, path: str, archetype: type, n: int, **components) -> None:
+        """One row of ``n`` instances (0 = none shown from this time on); every component holds ``n`` values."""
+        self._row(path, archetype, int(n), components)
+
+    def _row(self, path: str, archetype: type, n: int | None, components: dict) -> None:
+        key = (path, archetype, self._modality)
         rows = self._rows.get(key)
         if rows is None:
-            rows = self._rows[key] = ([], [], [])
-        rows[0].append(int(t_ns))
-        rows[1].append(int(frame) if frame is not None else 0)
-        rows[2].append(float(value))
+            rows = self._rows[key] = _Rows(set(components))
+        elif set(components) != rows.names:
+            raise ValueError(f"{path}: expected components {sorted(rows.names)} in every row, "
+                             f"got {sorted(components)}")
+        rows.t_ns.append(self._t_ns)
+        rows.frames.append(self._frame if self._frame is not None else 0)
+        rows.lengths.append(n)
+        for name, value in components.items():
+            rows.values.setdefault(name, []).append(value)
+            if isinstance(value, (bytes, bytearray)):
+                self._bytes += len(value)
         self._n += 1
-        if self._n >= self.max_rows:
+        if self._n >= self.max_rows or self._bytes >= self.max_bytes:
             self.flush()
 
     def flush(self) -> None:
-        """Send every buffered row (one ``send_columns`` per entity and camera)."""
-        for (path, modality), (t_ns, frames, values) in self._rows.items():
-            if not t_ns:
+        """Send every buffered row (one ``send_columns`` per entity, archetype and camera)."""
+        for (path, archetype, modality), rows in self._rows.items():
+            if not rows.t_ns:
                 continue
-            stamps = np.asarray(t_ns, np.int64).astype("datetime64[ns]")
+            stamps = np.asarray(rows.t_ns, np.int64).astype("datetime64[ns]")
             indexes = [rr.TimeColumn(paths.TIMELINE_TIME, timestamp=stamps)]
             if modality is not None:
                 timeline = paths.TIMELINE_RGB_FRAME if modality == "rgb" else paths.TIMELINE_THERMAL_FRAME
-                indexes.append(rr.TimeColumn(timeline, sequence=np.asarray(frames, np.int64)))
-            self.rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=np.asarray(values)))
+                indexes.append(rr.TimeColumn(timeline, sequence=np.asarray(rows.frames, np.int64)))
+            if rows.lengths[0] is None:  # one instance a row
+                columns = archetype.columns(**rows.values)
+            else:
+                columns = archetype.columns(**{name: _concat(vals) for name, vals in rows.values.items()})
+                columns = columns.partition(rows.lengths)
+            self.rec.send_columns(path, indexes=indexes, columns=columns)
         self._rows.clear()
         self._n = 0
+        self._bytes = 0
+
+
+class _Rows:
+    __slots__ = ("names", "t_ns", "frames", "lengths", "values")
+
+    def __init__(self, names: set[str]) -> None:
+        self.names = names
+        self.t_ns: list[int] = []
+        self.frames: list[int] = []
+        self.lengths: list[int | None] = []
+        self.values: dict[str, list] = {}
+
+
+def _concat(values: list) -> np.ndarray | list:
+    if values and isinstance(values[0], list):  # labels
+        return [x for v in values for x in v]
+    return np.concatenate([np.asarray(v) for v in values])
 
 
 def log_text(rec: rr.RecordingStream, text: str, *, level: str = "WARN") -> None:

@@ -121,7 +121,7 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
         elif outputs.rrd is not None:
             tmp = outputs.rrd.with_name(outputs.rrd.name + ".partial")
             rrd.save(rec, tmp, review_blueprint())
-        logger = ReviewLogger(rec, runner, images=outputs.images, batch_scalars=True)
+        logger = ReviewLogger(rec, runner, images=outputs.images)
         sink = outputs.serve_url is not None or outputs.rrd is not None  # False: perception only (benchmarks)
         t0 = src.start_ns or 0
         logger.log_problems([p.to_json() for p in check.problems], t0)
