@@ -11,7 +11,7 @@ import pytest
 from uav_replay.errors import PipelineError
 from uav_replay.geometry import box_iou_xyxy
 from uav_replay.pipeline.rgb import (RgbArch, RgbDetector, RgbParams, build_model, choose_candidate,
-                                     make_weights_payload, normalise_exposure, search_window)
+                                     blown_out, make_weights_payload, normalise_exposure, search_window)
 from uav_replay.replay.weights import default_weights_path, load_detector
 
 
@@ -61,6 +61,16 @@ def test_exposure_normalisation_brightens_dim_frames_only() -> None:
     black[0, 0] = 2
     assert normalise_exposure(black, target=180.0, max_gain=16.0).max() == 32  # capped at max_gain
     assert normalise_exposure(dim, target=0.0, max_gain=16.0) is dim  # off
+
+
+def test_blown_out_box() -> None:
+    img = np.full((100, 100, 3), 120, np.uint8)
+    img[10:50, 10:50] = 255
+    assert blown_out(img, np.array([10, 10, 50, 50]))
+    assert not blown_out(img, np.array([0, 0, 60, 60]))  # 44 % saturated
+    img[20, 20] = (255, 255, 200)  # one channel below the level: that pixel is not saturated
+    assert blown_out(img, np.array([10, 10, 50, 50]))
+    assert not blown_out(img, np.array([200, 200, 220, 220]))  # outside the image: nothing to judge
 
 
 def test_weights_from_before_exposure_normalisation_load_without_it() -> None:
@@ -120,19 +130,21 @@ def test_shipped_weights_load(detector: RgbDetector) -> None:
 
 @pytest.fixture(scope="session")
 def fresh_lit_frames(tmp_path_factory: pytest.TempPathFactory) -> list:
-    """Lit frames (ISO < 6400) with the drone visible (< 50 % hidden) of a 3 s default recording,
-    seed 4242 (never used for training), every 6th frame."""
+    """Lit frames (ISO < 6400) with the drone visible (< 50 % hidden, not blown out) of a 3 s default
+    recording, seed 4242 (never used for training), every 6th frame. The 3 s hold a lights-off:
+    some frames are nearly black while the auto-exposure catches up."""
     from uav_replay.replay.labels import LabelParams, iter_recording_labels
     from uav_replay.replay.simulate import load_scenario, simulate_to_file
 
     path = tmp_path_factory.mktemp("rgb") / "fresh_s4242.mcap"
     simulate_to_file(path, load_scenario("default"), seed=4242, duration_s=3.0)
     frames = list(iter_recording_labels(path, params=LabelParams(every_n=6)))
-    return [f for f in frames if not f.dark and f.truth_xyxy_px is not None and f.truth_occlusion < 0.5]
+    lit = [f for f in frames if not f.dark and f.truth_xyxy_px is not None and f.truth_occlusion < 0.5]
+    # not the few frames blown out white as the lights come back on (nothing of the drone to see)
+    return [f for f in lit if not blown_out(cv2.imdecode(np.frombuffer(f.image, np.uint8), cv2.IMREAD_COLOR),
+                                            f.truth_xyxy_px)]
 
 
-@pytest.mark.xfail(strict=True, reason="shipped weights are an early checkpoint (step 400, BN recalibrated): "
-                   "85 % full-frame on seed 4242 (goal 90 %); ship a complete `uav-replay train` run")
 def test_shipped_detector_finds_the_drone_full_frame_and_in_crops(detector: RgbDetector, fresh_lit_frames) -> None:
     assert len(fresh_lit_frames) >= 15
     rng = np.random.default_rng(5)
@@ -150,6 +162,6 @@ def test_shipped_detector_finds_the_drone_full_frame_and_in_crops(detector: RgbD
         crop_ok.append(crop.best is not None and box_iou_xyxy(crop.best[0], truth)[0, 0] >= 0.5)
         if full.best is not None and crop.best is not None:
             agree.append(box_iou_xyxy(full.best[0], crop.best[0])[0, 0] >= 0.7)
-    assert np.mean(full_ok) >= 0.9, f"full-frame correct rate {np.mean(full_ok):.2f}"
-    assert np.mean(crop_ok) >= 0.9, f"crop correct rate {np.mean(crop_ok):.2f}"
+    assert np.mean(full_ok) >= 0.95, f"full-frame correct rate {np.mean(full_ok):.2f}"  # the issue's goal
+    assert np.mean(crop_ok) >= 0.95, f"crop correct rate {np.mean(crop_ok):.2f}"
     assert len(agree) >= 0.9 * len(fresh_lit_frames) and np.mean(agree) >= 0.9

@@ -241,6 +241,22 @@ def normalise_exposure(image_bgr: np.ndarray, *, target: float, max_gain: float)
     return cv2.convertScaleAbs(image_bgr, alpha=gain)
 
 
+def blown_out(image_bgr: np.ndarray, box_xyxy_px: np.ndarray, *, level: int = 250, fraction: float = 0.9) -> bool:
+    """Whether the box's region is saturated: at least ``fraction`` of its pixels are ``level`` or
+    brighter in every channel, so nothing of the drone can be seen (auto-exposure overshooting
+    for a moment when the lights come back on). Evaluations leave such frames out of the frames
+    "with the drone visible"; brightening cannot help here, unlike with a dim frame.
+    """
+    h, w = image_bgr.shape[:2]
+    x1, y1, x2, y2 = np.asarray(box_xyxy_px, np.float64).reshape(4)
+    x1, x2 = int(np.clip(np.floor(x1), 0, w)), int(np.clip(np.ceil(x2), 0, w))
+    y1, y2 = int(np.clip(np.floor(y1), 0, h)), int(np.clip(np.ceil(y2), 0, h))
+    region = image_bgr[y1:y2, x1:x2]
+    if region.size == 0:
+        return False
+    return bool(np.mean(region.min(axis=2) >= level) >= fraction)
+
+
 def search_window(predicted_xyxy_px: np.ndarray, image_shape: tuple[int, ...], *, crop_px: int,
                   crop_context: float) -> np.ndarray:
     """The square window searched around a predicted box, clipped to the image.
