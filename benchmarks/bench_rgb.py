@@ -6,8 +6,8 @@ and the correct rate on a held-out simulated recording (a seed never used for tr
 
 Without ``--recording`` it simulates one (default scenario, ``--seed``, ``--duration``) into a
 temporary folder. Correct rate = share of lit frames (ISO < 6400) with the drone visible in the
-recording's ``/truth/iphone/boxes`` whose best accepted box (score >= 0.8) has IoU >= 0.5 with
-the truth box. Writes ``benchmarks/results/rgb.json``.
+recording's ``/truth/iphone/boxes`` (and its box not blown out white) whose best accepted box
+(score >= 0.8) has IoU >= 0.5 with the truth box. Writes ``benchmarks/results/rgb.json``.
 """
 
 from __future__ import annotations
@@ -21,12 +21,13 @@ import tempfile
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from uav_replay.pipeline.rgb import RgbDetector, RgbParams  # noqa: E402
+from uav_replay.pipeline.rgb import RgbDetector, RgbParams, blown_out  # noqa: E402
 from uav_replay.replay.weights import load_detector  # noqa: E402
 from uav_replay.pipeline.rgb_train import TrainSample, evaluate_detector  # noqa: E402
 from uav_replay.replay.labels import LabelParams, iter_recording_labels  # noqa: E402
@@ -39,10 +40,14 @@ def simulate(path: Path, *, seed: int, duration_s: float, scenario: str = "defau
 
 
 def eval_samples(path: Path, *, every_n: int, dark_iso: float = 6400.0) -> tuple[list[TrainSample], list[TrainSample]]:
-    """(lit frames with the drone visible in the truth, dark or drone-less frames as negatives)."""
+    """(lit frames with the drone visible in the truth, dark or drone-less frames as negatives);
+    frames whose drone box is blown out white (``blown_out``) are in neither."""
     pos, neg = [], []
     for fr in iter_recording_labels(path, params=LabelParams(every_n=every_n, dark_iso=None)):
         dark = fr.iso is not None and fr.iso >= dark_iso
+        if fr.truth_xyxy_px is not None and blown_out(cv2.imdecode(np.frombuffer(fr.image, np.uint8),
+                                                                   cv2.IMREAD_COLOR), fr.truth_xyxy_px):
+            continue
         if fr.truth_xyxy_px is not None and not dark:
             pos.append(TrainSample(fr.image, fr.truth_xyxy_px[None], False, fr.source))
         elif fr.truth_xyxy_px is None or dark:

@@ -5,8 +5,8 @@ import pytest
 
 from uav_replay.geometry import R_BODY_OPTICAL, intrinsics_from_fov, make_T, project, transform_points, invert_T
 from uav_replay.pipeline.localize import (DroneSize, FusionFilter, FusionMeasurement, LocalizeParams,
-                                          PaperCalibration, finite_difference_velocity,
-                                          localize_geometric, localize_paper)
+                                          PaperCalibration, WidthCalibration, WidthCalibrationParams,
+                                          finite_difference_velocity, localize_geometric, localize_paper)
 
 K = intrinsics_from_fov(640, 512, np.deg2rad(45.0))
 # Camera 1.2 m above the world origin looking along +x (optical z = world x).
@@ -31,6 +31,32 @@ def test_known_box_at_known_depth_back_projects_to_the_point():
     mean = localize_geometric(_box_of(p), K=K, T_world_cam=T_WORLD_CAM, drone=DRONE,
                               params=LocalizeParams(size_from="mean"))
     np.testing.assert_allclose(mean.position_world_m, p, atol=1e-9)
+
+
+def test_box_centre_below_the_tracked_origin_is_corrected():
+    p = np.array([5.0, 0.7, 1.6])  # the tracked origin; the box's centre is 42 mm below it
+    hanging = DroneSize(width_m=0.3, height_m=0.15, centre_up_m=-0.042)
+    est = localize_geometric(_box_of(p - [0, 0, 0.042]), K=K, T_world_cam=T_WORLD_CAM, drone=hanging)
+    np.testing.assert_allclose(est.position_world_m, p, atol=1e-9)
+    np.testing.assert_allclose(transform_points(T_WORLD_CAM, est.position_cam_m)[0], p, atol=1e-9)
+    plain = localize_geometric(_box_of(p - [0, 0, 0.042]), K=K, T_world_cam=T_WORLD_CAM, drone=DRONE)
+    assert plain.position_world_m[2] == pytest.approx(p[2] - 0.042)  # without it: too low
+
+
+def test_width_calibration_learns_the_apparent_width_from_lidar_sightings():
+    cal = WidthCalibration(0.30, WidthCalibrationParams(window=4, min_samples=3))
+    seen = DroneSize(width_m=0.36, height_m=0.15)  # the drone looks wider than configured
+    for i, x in enumerate([4.0, 5.0, 6.0]):
+        p = np.array([x, 0.2 * i, 1.2])
+        assert cal.width_m == 0.30  # the configured width until min_samples sightings
+        est = localize_geometric(_box_of(p, seen), K=K, T_world_cam=T_WORLD_CAM, drone=DRONE, lidar_point_world_m=p,
+                                 params=LocalizeParams(lidar_surface_offset_m=0.0))
+        cal.observe(est, K)
+        cal.observe(localize_geometric(_box_of(p, seen), K=K, T_world_cam=T_WORLD_CAM, drone=DRONE), K)  # no lidar
+    assert cal.samples == 3 and cal.width_m == pytest.approx(0.36)
+    q = np.array([7.0, -0.4, 1.5])  # out of the plane: range from size with the learnt width is exact
+    est = localize_geometric(_box_of(q, seen), K=K, T_world_cam=T_WORLD_CAM, drone=DroneSize(cal.width_m, 0.15))
+    np.testing.assert_allclose(est.position_world_m, q, atol=1e-9)
 
 
 def test_lidar_range_is_used_in_plane_and_ignored_off_the_ray():

@@ -31,10 +31,17 @@ SOURCE_LIDAR = "lidar"
 
 @dataclass(frozen=True, slots=True)
 class DroneSize:
-    """The drone's known dimensions (m): body width seen side-on, and height."""
+    """The drone's known dimensions as a camera's box sees them (m).
+
+    :param width_m: / :param height_m: the box's width (seen side-on) and height.
+    :param centre_up_m: height of the box's centre above the point VICON tracks (the body
+        origin), drone level; negative when the box hangs below it (landing gear). Without it every
+        estimate sits that much too low.
+    """
 
     width_m: float
     height_m: float
+    centre_up_m: float = 0.0
 
     def __post_init__(self) -> None:
         if not (self.width_m > 0 and self.height_m > 0):
@@ -124,8 +131,56 @@ def localize_geometric(box_xyxy_px: np.ndarray, *, K: np.ndarray, T_world_cam: n
         z = {"width": zw, "height": zh, "mean": (zw + zh) / 2}[params.size_from]
         p_cam = ray * z  # ray has z = 1
         src = "size"
-    p_world = transform_points(np.asarray(T_world_cam, np.float64), p_cam)[0]
+    T = np.asarray(T_world_cam, np.float64)
+    p_world = transform_points(T, p_cam)[0]
+    if drone.centre_up_m:  # the box centre -> the tracked origin, along the world's up (VICON z)
+        p_world = p_world - np.array([0.0, 0.0, drone.centre_up_m])
+        p_cam = transform_points(invert_T(T), p_world)[0]
     return GeometricEstimate(p_world, p_cam, float(p_cam[2]), src, ray_unit, c, size, miss)
+
+
+@dataclass(frozen=True, slots=True)
+class WidthCalibrationParams:
+    """:param window: the last this many in-plane sightings are kept.
+    :param min_samples: fewer than this: the configured width is used.
+    """
+
+    window: int = 200
+    min_samples: int = 5
+
+
+class WidthCalibration:
+    """The drone's apparent width (m) in one camera, measured whenever the lidar gives its range.
+
+    A quadcopter's box width depends on its heading (rotor tips side-on vs. corner-on: 0.49 to
+    0.59 m for a Phantom), so a fixed width biases every range from size. In the lidar plane the
+    range is measured, and ``width = depth * w_px / fx`` is what the box shows; the median of the
+    recent in-plane sightings replaces the configured width out of the plane (the geometric
+    counterpart of the paper's ``D_c * l_c / l_i`` calibration at a crossing).
+    """
+
+    def __init__(self, configured_m: float, params: WidthCalibrationParams = WidthCalibrationParams()) -> None:
+        self.configured_m = float(configured_m)
+        self.params = params
+        self._samples: list[float] = []
+
+    def observe(self, est: GeometricEstimate, K: np.ndarray) -> None:
+        """Record an in-plane estimate (``range_source == "lidar"``); others are ignored."""
+        if est.range_source != SOURCE_LIDAR or not est.depth_m > 0:
+            return
+        self._samples.append(est.depth_m * float(est.box_size_px[0]) / float(K[0][0]))
+        del self._samples[:-self.params.window]
+
+    @property
+    def samples(self) -> int:
+        return len(self._samples)
+
+    @property
+    def width_m(self) -> float:
+        """The calibrated width, or the configured one until ``min_samples`` sightings."""
+        if len(self._samples) < self.params.min_samples:
+            return self.configured_m
+        return float(np.median(self._samples))
 
 
 @dataclass(frozen=True, slots=True)

@@ -25,7 +25,8 @@ from uav_replay.geometry import invert_T, make_T, transform_points
 from uav_replay.pipeline.evaluate import Evaluator
 from uav_replay.pipeline.lidar import LidarBackground, LidarParams, LidarResult, segment_scan
 from uav_replay.pipeline.localize import (DroneSize, FusionFilter, FusionMeasurement, FusionParams, LocalizeParams,
-                                          PaperCalibration, localize_geometric, localize_paper)
+                                          PaperCalibration, WidthCalibration, WidthCalibrationParams,
+                                          localize_geometric, localize_paper)
 from uav_replay.pipeline.modality import ModalityDecision, ModalityParams, ModalitySwitch
 from uav_replay.pipeline.thermal import (BackgroundParams, StaticHeatModel, StaticHeatParams, ThermalBackground,
                                          ThermalParams, ThermalResult, detect_thermal, roi_around_box)
@@ -70,11 +71,14 @@ class RunParams:
     passthrough: bool = False
     workers: int = 1
     rgb_full_frame_reduce: int = 2
-    # DJI Phantom 4 Pro: 350 mm motor diagonal + 9.4" (239 mm) rotors -> 0.49 m wide side-on, 0.19 m tall.
-    drone: DroneSize = DroneSize(width_m=0.49, height_m=0.19)
-    # What the thermal camera sees is the hot part: the motors (248 mm apart side-on, ~40 mm each)
-    # and the body; the rotors and landing gear sit near ambient and fall below the threshold.
-    drone_thermal: DroneSize = DroneSize(width_m=0.30, height_m=0.12)
+    # DJI Phantom 4 Pro: 350 mm motor diagonal + 9.4" (239 mm) rotors -> 0.49 m wide side-on, 0.19 m tall;
+    # the box runs from the landing gear (136 mm below the body centre) to the rotors (52 mm above).
+    drone: DroneSize = DroneSize(width_m=0.49, height_m=0.19, centre_up_m=-0.042)
+    # What the thermal camera sees is the hot part: the motors (248 mm apart side-on, ~40 mm each),
+    # the body and the gimbal under it (-85 to +50 mm); rotors and landing gear sit near ambient.
+    drone_thermal: DroneSize = DroneSize(width_m=0.30, height_m=0.12, centre_up_m=-0.0175)
+    # Range from size uses the width the lidar measured at in-plane sightings (None: the configured one).
+    width_calibration: WidthCalibrationParams | None = WidthCalibrationParams()
     thermal: ThermalParams = ThermalParams()
     # The grey-level background (AGC-normalised, never learnt under the track) replaces the
     # thresholded static-heat model, which learns a hovering drone and misses AGC-hidden fixtures.
@@ -189,6 +193,11 @@ class Runner:
         self.fusion = FusionFilter(params.fusion)
         self.background: LidarBackground | None = None
         self.paper_calibration: dict[str, PaperCalibration] = {}
+        self.width_calibration: dict[str, WidthCalibration] = {}
+        if params.width_calibration is not None:
+            self.width_calibration = {"rgb": WidthCalibration(params.drone.width_m, params.width_calibration),
+                                      "thermal": WidthCalibration(params.drone_thermal.width_m,
+                                                                  params.width_calibration)}
         self.eval_position = {s: Evaluator() for s in ("rgb", "thermal", "fused")}
         self.eval_paper = {s: Evaluator() for s in ("rgb", "thermal")}
         self.eval_detection = {s: Evaluator() for s in ("rgb", "thermal")}
@@ -525,8 +534,13 @@ class Runner:
                 lidar_pt = out.lidar.centres_world_m[k]
                 cluster = out.lidar.result.clusters[k]
         drone = p.drone_thermal if out.camera == "thermal" else p.drone
+        width_cal = self.width_calibration.get(out.camera)
+        if width_cal is not None and width_cal.width_m != drone.width_m:
+            drone = replace(drone, width_m=width_cal.width_m)
         est = localize_geometric(box, K=calib.K, T_world_cam=T_world_cam, drone=drone,
                                  lidar_point_world_m=lidar_pt, T_world_lidar=T_world_lidar, params=p.localize)
+        if width_cal is not None:
+            width_cal.observe(est, calib.K)
         out.estimate = est
         # The paper's method: calibrate at the first in-plane sighting, then scale by box width.
         cal = self.paper_calibration.get(out.camera)
