@@ -83,7 +83,7 @@ def main() -> int:
             simulate(rec, seed=args.seed, duration_s=args.duration)
         pos, neg = eval_samples(rec, every_n=args.every_n)
         det = load_detector(args.weights)
-        full_half = RgbDetector.from_state(det.arch, det.model.state_dict(), params=RgbParams(full_frame_scale=0.5))
+        full_half = RgbDetector.from_state(det.arch, det.state, params=RgbParams(full_frame_scale=0.5))
         rng = np.random.default_rng(0)
         e_full = evaluate_detector(det, pos + neg)
         e_crop = evaluate_detector(det, pos + neg, crop=True, rng=rng, jitter_px=10.0)

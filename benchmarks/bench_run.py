@@ -12,7 +12,7 @@ figure). ``peak_rss_mb`` of each mode is that process's own peak (``wait4``). Th
 detector weights: ``--weights`` (default: the shipped file, else the RGB mode is skipped).
 
 Writes ``benchmarks/results/run.json``. Recordings are simulated under ``/tmp`` on first use
-(``--keep`` reuses them). Every figure of one JSON comes from one invocation, so ratios are
+(and reused when already there). Every figure of one JSON comes from one invocation, so ratios are
 measured against baselines taken in the same run; ``loadavg`` records how busy the machine was.
 """
 

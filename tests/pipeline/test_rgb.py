@@ -96,6 +96,17 @@ def test_architecture_builds_small_and_runs_at_native_scale() -> None:
     assert model.roi_heads.fg_bg_sampler.batch_size_per_image == 64
 
 
+def test_compiled_backbone_detects_exactly_what_the_eager_one_does(detector: RgbDetector, fresh_lit_frames) -> None:
+    eager = RgbDetector.from_state(detector.arch, detector.state, params=RgbParams(compile_backbone=False))
+    assert not isinstance(eager.model.backbone, type(detector.model.backbone))  # one of them is compiled
+    for f in fresh_lit_frames[:3]:
+        img = cv2.imdecode(np.frombuffer(f.image, np.uint8), cv2.IMREAD_COLOR)
+        for roi in (None, f.truth_xyxy_px):  # whole frame and a crop: one trace serves every input size
+            a, b = detector.detect(img, roi_xyxy=roi), eager.detect(img, roi_xyxy=roi)
+            np.testing.assert_allclose(a.candidates_xyxy_px, b.candidates_xyxy_px, atol=0.05)
+            np.testing.assert_allclose(a.candidate_scores, b.candidate_scores, atol=1e-4)
+
+
 def test_weights_errors(tmp_path: Path) -> None:
     import torch
 

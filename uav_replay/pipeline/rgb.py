@@ -102,6 +102,9 @@ class RgbParams:
     :param num_threads: torch intra-op threads (this machine has 2 cores).
     :param rpn_pre_nms_top_n / rpn_post_nms_top_n: proposals kept before / after the RPN's NMS
         (50 RoIs is plenty for one drone and halves the box head's cost against 100).
+    :param compile_backbone: on CPU, run the backbone as a frozen TorchScript graph with
+        ``optimize_for_inference`` (BatchNorm folded into the convolutions, oneDNN layouts): the
+        same outputs to 1e-6, the backbone ~30 % faster here (`benchmarks/bench_rgb.py` times both).
     """
 
     score_threshold: float = 0.8
@@ -114,6 +117,7 @@ class RgbParams:
     num_threads: int = 2
     rpn_pre_nms_top_n: int = 150
     rpn_post_nms_top_n: int = 50
+    compile_backbone: bool = True
 
 
 @dataclass(frozen=True, slots=True)
@@ -338,6 +342,7 @@ class RgbDetector:
 
     def __init__(self, model: Any, arch: RgbArch, params: RgbParams, info: dict[str, Any], device: str) -> None:
         self.model = model
+        self.state: dict[str, Any] = {}  # the weights (fp32), for building variants: from_state(arch, state)
         self.arch = arch
         self.params = params
         self.info = info
@@ -358,7 +363,11 @@ class RgbDetector:
             first = str(e).splitlines()[0] if str(e) else "mismatch"
             raise PipelineError(f"detector weights do not fit the architecture they name: {first}") from None
         model.eval().to(device)
-        return RgbDetector(model, arch, params, dict(info or {}), device)
+        det = RgbDetector(model, arch, params, dict(info or {}), device)
+        det.state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        if params.compile_backbone and device == "cpu":
+            model.backbone = _frozen_backbone(model.backbone)
+        return det
 
     def _run(self, image_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         import torch
@@ -399,6 +408,28 @@ class RgbDetector:
         boxes, scores = boxes[order].astype(np.float32), scores[order].astype(np.float32)
         keep = scores >= p.score_threshold
         return RgbResult(boxes, scores, boxes[keep], scores[keep], window, roi_xyxy is not None)
+
+
+def _frozen_backbone(backbone: Any) -> Any:
+    """``backbone`` traced, frozen and optimised for inference (TorchScript); the eager module if that fails.
+
+    The backbone is a plain stack of convolutions without data-dependent control flow, so one trace
+    at any input size serves every size (crops and whole frames alike). torch 2.14 marks TorchScript
+    deprecated (a FutureWarning, silenced here); a torch without it falls back to eager.
+    """
+    import warnings
+
+    import torch
+
+    try:
+        with torch.inference_mode(False), torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)
+            traced = torch.jit.trace(backbone.eval(), torch.zeros(1, 3, 320, 320), strict=False)
+            frozen = torch.jit.optimize_for_inference(torch.jit.freeze(traced))
+    except (RuntimeError, torch.jit.Error):  # an unusual torch build: stay eager, only slower
+        return backbone
+    frozen.out_channels = backbone.out_channels
+    return frozen
 
 
 def set_threads(num_threads: int) -> None:

@@ -181,7 +181,7 @@ class Columns:
     :meth:`flush` before the recording is closed.
     """
 
-    def __init__(self, rec: rr.RecordingStream, *, max_rows: int = 4096, max_bytes: int = 48_000_000) -> None:
+    def __init__(self, rec: rr.RecordingStream, *, max_rows: int = 4096, max_bytes: int = 16_000_000) -> None:
         self.rec = rec
         self.max_rows = max_rows
         self.max_bytes = max_bytes
