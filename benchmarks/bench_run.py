@@ -146,6 +146,7 @@ def main() -> int:
         weights = str(shipped) if shipped.is_file() else None
     if not a.skip_rgb and weights is not None:
         rgb = run_mode("rgb_thermal", ["--weights", weights])
+        run_mode("rgb_thermal_detect_every_2", ["--weights", weights, "--rgb-detect-every", "2"])
         result["rgb_weights"] = weights
         result["rrd_over_image_bytes"] = (rgb["rrd_mb"] * 1e6) / img_bytes
     elif not a.skip_rgb:

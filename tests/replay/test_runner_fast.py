@@ -59,3 +59,26 @@ def _bundles(runner):
     src = runner.source
     clock = estimate_clock(src, contract=src.contract)
     return iter_bundles(src, clock=clock, cameras=runner.cameras, contract=src.contract)
+
+
+def test_rgb_detect_every_coasts_the_track_between_detections(sim_recording) -> None:
+    """With a track held, the detector runs on every 2nd RGB frame only; the track's prediction
+    still follows the drone on the frames between, and the detections stay correct."""
+    params = RunParams(cameras=("rgb",), end_s=1.2)
+    with open_source(sim_recording) as src:
+        every = list(Runner(src, params=params).frames_iter())
+    with open_source(sim_recording) as src:
+        runner = Runner(src, params=replace(params, rgb_detect_every=2))
+        coasted = list(runner.frames_iter())
+    assert [f.t_ns for f in coasted] == [f.t_ns for f in every]  # every frame is still delivered
+    ran = [f for f in coasted if f.rgb is not None]
+    skipped = [f for f in coasted if f.rgb is None]
+    assert len(skipped) >= 0.4 * len(coasted) and all(f.index % 2 == 1 for f in skipped)
+    assert runner.stage_s["detect_rgb"][0] == len(ran)
+    assert runner.summary(recording="x")["detection"]["rgb"]["correct_rate"] >= 0.9
+    # the next detection after a coasted frame predicts over both frame intervals
+    hits = [f for f in ran if f.truth_xyxy_px is not None and f.track is not None
+            and f.track.predicted_box_xyxy_px is not None]
+    from uav_replay.geometry import box_iou_xyxy
+    ious = [box_iou_xyxy(f.track.predicted_box_xyxy_px, f.truth_xyxy_px[None])[0, 0] for f in hits]
+    assert len(hits) > 10 and np.median(ious) > 0.6

@@ -45,6 +45,9 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate", type=float, default=0.0, help="1.0 paces in real time; 0 = as fast as possible")
     add_pipeline_arguments(p)
     p.add_argument("--every", type=int, default=1, help="process every N-th frame of each camera")
+    p.add_argument("--rgb-detect-every", type=int, default=1, metavar="N",
+                   help="while a track is held, run the RGB detector on every N-th frame only (the track "
+                        "coasts in between; 2 = 30 Hz on a 60 fps camera)")
     p.add_argument("--workers", type=int, default=1, help="threads decoding frames ahead of the pipeline (0 = inline)")
     p.add_argument("--no-images", action="store_true", help="log boxes and trajectories only (tiny .rrd)")
     p.add_argument("--motion", action="store_true",
@@ -74,6 +77,8 @@ def params_from_args(args: argparse.Namespace):
         raise UsageError(f"--workers: expected >= 0, found {args.workers}")
     if args.every < 1:
         raise UsageError(f"--every: expected >= 1, found {args.every}")
+    if getattr(args, "rgb_detect_every", 1) < 1:
+        raise UsageError(f"--rgb-detect-every: expected >= 1, found {args.rgb_detect_every}")
     if args.start is not None and args.end is not None and args.end <= args.start:
         raise UsageError(f"--end ({args.end} s) must be after --start ({args.start} s)")
     if args.iso_threshold <= 0:
@@ -82,6 +87,7 @@ def params_from_args(args: argparse.Namespace):
     band = min(base.modality.band_iso, args.iso_threshold / 2)
     return replace(base, start_s=args.start, end_s=args.end, cameras=cameras, every=args.every, method=args.method,
                    weights=args.weights, passthrough=args.passthrough, workers=getattr(args, "workers", 1),
+                   rgb_detect_every=getattr(args, "rgb_detect_every", 1),
                    lidar=replace(LidarParams(), length_formula=args.lidar_length),
                    modality=replace(ModalityParams(), iso_threshold=args.iso_threshold, band_iso=band))
 

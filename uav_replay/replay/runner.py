@@ -58,6 +58,11 @@ class RunParams:
         found nothing) runs on the frame decoded at 1/N resolution (``IMREAD_REDUCED_*``: N^2
         fewer pixels for the detector and a faster decode); boxes are mapped back to full-image
         px. 1 = native resolution. Crops around a track always use the full-resolution frame.
+    :param rgb_detect_every: while a track is held, the RGB detector runs only on frames whose
+        index is a multiple of N and the track coasts in between (those frames are neither decoded
+        nor detected); without a track it runs on every frame. 2 = 30 Hz detection on a 60 fps
+        camera. Every frame's image is still logged; detection figures count the frames the
+        detector ran on.
     """
 
     start_s: float | None = None
@@ -71,6 +76,7 @@ class RunParams:
     passthrough: bool = False
     workers: int = 1
     rgb_full_frame_reduce: int = 2
+    rgb_detect_every: int = 1
     # DJI Phantom 4 Pro: 350 mm motor diagonal + 9.4" (239 mm) rotors -> 0.49 m wide side-on, 0.19 m tall;
     # the box runs from the landing gear (136 mm below the body centre) to the rotors (52 mm above).
     drone: DroneSize = DroneSize(width_m=0.49, height_m=0.19, centre_up_m=-0.042)
@@ -95,6 +101,8 @@ class RunParams:
     def __post_init__(self) -> None:
         if self.every < 1:
             raise ValueError(f"expected every >= 1, found {self.every}")
+        if self.rgb_detect_every < 1:
+            raise ValueError(f"expected rgb_detect_every >= 1, found {self.rgb_detect_every}")
         if self.rgb_full_frame_reduce not in (1, 2, 4, 8):
             raise ValueError(f"expected rgb_full_frame_reduce in 1, 2, 4, 8, found {self.rgb_full_frame_reduce}")
         if self.method not in ("geometric", "paper"):
@@ -309,10 +317,15 @@ class Runner:
             return None
         if b.camera == "thermal":
             return _Frame(self._decode(b))
-        if not self._rgb_detector_likely(b):
+        if not self._rgb_detector_likely(b) or self._rgb_coasts(b):
             return None
         r = 1 if self.trackers["rgb"].has_track else self.params.rgb_full_frame_reduce
         return _Frame(self._decode(b, reduce=r), r)
+
+    def _rgb_coasts(self, b: Bundle) -> bool:
+        """Whether this RGB frame is one the track coasts over (``rgb_detect_every`` > 1)."""
+        n = self.params.rgb_detect_every
+        return n > 1 and self.trackers["rgb"].has_track and b.index % n != 0
 
     def _rgb_detector_likely(self, b: Bundle) -> bool:
         d = self._decision
@@ -396,12 +409,17 @@ class Runner:
         in_plane = bool(out.lidar is not None and len(out.lidar.result.clusters) > 0)
         out.segments += ("in_plane" if in_plane else "out_of_plane",)
 
-        # Detection runs for thermal always, for RGB when light allows (or both usable).
-        run_detector = b.camera == "thermal" or out.active or both
-        # A frame delivered out of order (a reordered message) steps back in time: treat it as dt 0.
-        dt_s = max((b.t_ns - self._last_t[b.camera]) / 1e9, 0.0) if b.camera in self._last_t else 0.0
-        self._last_t[b.camera] = max(b.t_ns, self._last_t.get(b.camera, b.t_ns))
+        # Detection runs for thermal always, for RGB when light allows (or both usable), and with
+        # rgb_detect_every > 1 only on every N-th frame while a track is held: the frames between
+        # are skipped by the tracker too, so its next dt spans them.
         tracker = self.trackers[b.camera]
+        run_detector = b.camera == "thermal" or out.active or both
+        coast = b.camera == "rgb" and run_detector and self._rgb_coasts(b)
+        run_detector = run_detector and not coast
+        if not coast:
+            # A frame delivered out of order (a reordered message) steps back in time: treat it as dt 0.
+            dt_s = max((b.t_ns - self._last_t[b.camera]) / 1e9, 0.0) if b.camera in self._last_t else 0.0
+            self._last_t[b.camera] = max(b.t_ns, self._last_t.get(b.camera, b.t_ns))
         if run_detector:
             predicted = tracker.predict_box_xyxy_px(dt_s) if tracker.has_track else None
             if b.camera == "thermal":
