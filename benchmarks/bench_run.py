@@ -156,14 +156,21 @@ def main() -> int:
     from uav_replay.replay.runner import RunParams
     from uav_replay.viz.session import RunOutputs, run_recording
 
-    params = RunParams(cameras=("thermal",))
-    walls = {}
-    # replay wall time of each (RunResult.wall_s: after the imports, which the first run pays)
-    for name, outputs in (("without_sink", RunOutputs(rrd=None, report_dir=None)),
-                          ("with_sink", RunOutputs(rrd=work / "sink.rrd", report_dir=None))):
-        walls[name] = run_recording(rec, params=params, outputs=outputs, progress=False).wall_s
-    result["sink"] = {**walls, "share_of_wall": 1 - walls["without_sink"] / walls["with_sink"]}
-    print(f"sink share of wall time: {result['sink']['share_of_wall']:.3f}", flush=True)
+    # Thermal-only (the sink's worst case: raw thermal images, the cheapest pipeline) and the
+    # default RGB + thermal run (JPEG logged as-is beside the detector).
+    sink_modes = {"sink": RunParams(cameras=("thermal",))}
+    if not a.skip_rgb and weights is not None:
+        sink_modes["sink_default"] = RunParams(weights=weights)
+    for key, params in sink_modes.items():
+        walls = {}
+        # replay wall time of each (RunResult.wall_s: after the imports, which the first run pays)
+        for name, outputs in (("without_sink", RunOutputs(rrd=None, report_dir=None)),
+                              ("with_sink", RunOutputs(rrd=work / "sink.rrd", report_dir=None))):
+            walls[name] = run_recording(rec, params=params, outputs=outputs, progress=False).wall_s
+        result[key] = {**walls, "share_of_wall": 1 - walls["without_sink"] / walls["with_sink"],
+                       "cameras": list(params.cameras)}
+        print(f"{key}: sink share of wall time ({'+'.join(params.cameras)}): "
+              f"{result[key]['share_of_wall']:.3f}", flush=True)
     # The Rust converter on the same file, same run.
     rerun = str(Path(PY).parent / "rerun")
     t = timed([rerun, "mcap", "convert", str(rec), "-o", str(work / "convert.rrd")], env)

@@ -134,3 +134,24 @@ def test_run_motion_applies_a_precise_thermal_offset(sim_recording, tmp_path) ->
     assert mo["thermal"]["ok"] and mo["thermal"]["applied"] == (mo["thermal"]["precision_ms"] <= 5.0)
     # The simulator's default FLIR offset is 12.5 ms (tests/replay/test_motion.py checks accuracy).
     assert abs(mo["thermal"]["offset_ms"] - 12.5) < 6.0
+
+
+def test_passthrough_logs_images_and_the_scan_without_perception(sim_recording, tmp_path) -> None:
+    from dataclasses import replace
+
+    params = replace(THERMAL_ONLY, passthrough=True, cameras=("rgb", "thermal"))
+    res = run_recording(sim_recording, params=params, outputs=RunOutputs(tmp_path / "p.rrd", tmp_path / "rep"),
+                        progress=False)
+    with open_source(sim_recording) as src:
+        frames = list(Runner(src, params=params).frames_iter())
+    for cam in ("rgb", "thermal"):
+        comp = "EncodedImage:blob" if cam == "rgb" else "Image:buffer"
+        times, _ = readback.column(res.rrd, paths.image_path(cam), comp)
+        assert times == sorted(f.t_ns for f in frames if f.camera == cam) and len(times) > 20, cam  # read back sorted
+    times, scans = readback.column(res.rrd, paths.LIDAR_SCAN, "Points3D:positions")
+    assert len(times) == sum(f.lidar_is_new for f in frames) > 20  # each scan when it arrives
+    assert all(len(s) > 100 for s in scans)  # every beam with a range, as geometry
+    _, det = readback.column(res.rrd, paths.boxes_path("thermal", "detection"), "Boxes2D:half_sizes")
+    assert not any(det)  # no perception: no detections
+    assert (tmp_path / "rep" / "check_timing.png").exists()
+    assert not (tmp_path / "rep" / "position_xyz.png").exists()  # nothing estimated to plot

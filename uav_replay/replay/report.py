@@ -122,7 +122,37 @@ def _plots(data: ReportData, out_dir: Path) -> list[Path]:
     colours = {"rgb": "tab:green", "thermal": "tab:orange", "fused": "tab:blue"}
     tt = np.asarray(data.truth_t_s)
     tm = np.asarray(data.truth_m).reshape(-1, 3)
+    if len(tt) or any(len(s.arrays()[0]) for s in data.series.values()):  # none in --passthrough
+        written += _position_plots(data, out_dir, plt, colours, tt, tm)
+    if data.check_series:
+        written.append(_check_timing_plot(data, out_dir, plt))
+    return written
 
+
+def _envelope(t: np.ndarray, y: np.ndarray, max_points: int = 4000) -> tuple[np.ndarray, np.ndarray]:
+    """At most ``max_points`` points that draw like all of them: each bucket's min and max, in time
+    order (a single late message still shows as a spike); drawing 6000 points per line was the
+    slowest part of the report."""
+    n = min(len(t), len(y))
+    t, y = np.asarray(t[:n], float), np.asarray(y[:n], float)
+    if n <= max_points:
+        return t, y
+    edges = np.linspace(0, n, max_points // 2 + 1).astype(int)
+    idx: list[int] = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        seg = y[lo:hi]
+        if hi <= lo:
+            continue
+        if not np.isfinite(seg).any():
+            idx.append(lo)
+            continue
+        idx += sorted({lo + int(np.nanargmin(seg)), lo + int(np.nanargmax(seg))})
+    return t[idx], y[idx]
+
+
+def _position_plots(data: ReportData, out_dir: Path, plt, colours, tt, tm) -> list[Path]:
+    """Position per axis vs truth (the paper's Fig. 7), the 3D trajectory, error over time."""
+    written: list[Path] = []
     fig, axes = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
     for i, ax_name in enumerate("xyz"):
         ax = axes[i]
@@ -176,27 +206,32 @@ def _plots(data: ReportData, out_dir: Path) -> list[Path]:
     fig.savefig(written[-1], dpi=110)
     plt.close(fig)
 
-    if data.check_series:
-        n = len(data.check_series)
-        fig, axes = plt.subplots(n, 2, figsize=(12, 1.8 * n + 1), squeeze=False)
-        for row, (topic, s) in enumerate(sorted(data.check_series.items())):
-            t = np.asarray(s.get("t_s", []))
-            if len(t) > 1:
-                axes[row, 0].plot(t[1:], np.asarray(s.get("interval_ms", np.diff(t) * 1000))[-len(t) + 1:], lw=0.7)
-            lat = np.asarray(s.get("latency_ms", []))
-            if len(lat):
-                axes[row, 1].plot(t[: len(lat)], lat, lw=0.7, color="tab:red")
-            axes[row, 0].set_ylabel(topic, fontsize=7, rotation=0, ha="right")
-            for c in (0, 1):
-                axes[row, c].grid(alpha=0.3)
-                axes[row, c].tick_params(labelsize=7)
-        axes[0, 0].set_title("inter-arrival interval (ms)")
-        axes[0, 1].set_title("log_time - header.stamp (ms)")
-        fig.tight_layout()
-        written.append(out_dir / "check_timing.png")
-        fig.savefig(written[-1], dpi=100)
-        plt.close(fig)
     return written
+
+
+def _check_timing_plot(data: ReportData, out_dir: Path, plt) -> Path:
+    """Per topic: inter-arrival interval and log_time - stamp over time (the check's timing)."""
+    n = len(data.check_series)
+    fig, axes = plt.subplots(n, 2, figsize=(12, 1.8 * n + 1), squeeze=False)
+    for row, (topic, s) in enumerate(sorted(data.check_series.items())):
+        t = np.asarray(s.get("t_s", []))
+        if len(t) > 1:
+            axes[row, 0].plot(*_envelope(t[1:], np.asarray(s.get("interval_ms", np.diff(t) * 1000))[-len(t) + 1:]),
+                              lw=0.7)
+        lat = np.asarray(s.get("latency_ms", []))
+        if len(lat):
+            axes[row, 1].plot(*_envelope(t[: len(lat)], lat), lw=0.7, color="tab:red")
+        axes[row, 0].set_ylabel(topic, fontsize=7, rotation=0, ha="right")
+        for c in (0, 1):
+            axes[row, c].grid(alpha=0.3)
+            axes[row, c].tick_params(labelsize=7)
+    axes[0, 0].set_title("inter-arrival interval (ms)")
+    axes[0, 1].set_title("log_time - header.stamp (ms)")
+    fig.tight_layout()
+    path = out_dir / "check_timing.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def write_report(data: ReportData, out_dir: str | Path, *, plots: bool = True) -> dict[str, Path]:
