@@ -195,7 +195,7 @@ def project_points_px(points_world_m: np.ndarray, *, K: np.ndarray, T_world_cam:
 
 
 def project_box_centres_px(T_world_drone: np.ndarray, *, half_extents_m: np.ndarray, K: np.ndarray,
-                           T_world_cam: np.ndarray) -> np.ndarray:
+                           T_world_cam: np.ndarray, centre_m: np.ndarray | None = None) -> np.ndarray:
     """Centre of the image box around each drone pose's 3D box: what a detector's box centre sees.
 
     The projected body origin is off the detected box's centre by an amount that changes with the
@@ -203,12 +203,15 @@ def project_box_centres_px(T_world_drone: np.ndarray, *, half_extents_m: np.ndar
     projected box of the drone's extent follows the detection closely.
 
     :param T_world_drone: ``(N, 4, 4)`` drone poses. :param half_extents_m: ``(3,)`` half sizes
-        along the drone's x, y, z, m.
+        along the drone's x, y, z, m. :param centre_m: ``(3,)`` the box's centre in the body frame
+        (None: the origin).
     :returns: ``(N, 2)`` ``[u, v]`` px; NaN where a corner is behind the camera.
     """
     T = np.asarray(T_world_drone, np.float64).reshape(-1, 4, 4)
     h = np.asarray(half_extents_m, np.float64).reshape(3)
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], np.float64) * h
+    if centre_m is not None:
+        corners = corners + np.asarray(centre_m, np.float64).reshape(3)
     pw = np.einsum("nij,kj->nki", T[:, :3, :3], corners) + T[:, None, :3, 3]
     uv = project_points_px(pw.reshape(-1, 3), K=K, T_world_cam=T_world_cam).reshape(len(T), 8, 2)
     return (uv.min(axis=1) + uv.max(axis=1)) / 2

@@ -48,10 +48,12 @@ class CollectParams:
     """How tracks are collected (the detectors' and tracker's settings are the run's defaults).
 
     :param lidar_gate_m: a lidar cluster farther than this from the truth (at lag 0) is not the drone.
-    :param drone_half_extents_m: half size of the drone's box (its x, y, z), m: the cameras' truth
-        is the centre of that box's image. Default: the motors of a 350 mm (motor to motor,
-        diagonal) quadcopter, ``0.35 / (2 sqrt 2)`` m along x and y - the hottest points, which
-        bound the thermal box - and half its 0.2 m height.
+    :param drone_half_extents_m: half size of the drone's box (its x, y, z), m: the thermal
+        camera's truth is the centre of that box's image. Default: the motors of a 350 mm (motor
+        to motor, diagonal) quadcopter, ``0.35 / (2 sqrt 2)`` m along x and y - the hottest points,
+        which bound the thermal box - and half its 0.2 m height.
+    :param rgb_half_extents_m: / :param rgb_box_centre_m: the box the RGB detector's box bounds
+        (half sizes, and its centre in the body frame), m.
     """
 
     thermal: ThermalParams = ThermalParams()
@@ -60,6 +62,11 @@ class CollectParams:
     lidar: LidarParams = LidarParams()
     lidar_gate_m: float = 0.5
     drone_half_extents_m: tuple[float, float, float] = (0.124, 0.124, 0.1)
+    # What the RGB box bounds: the whole airframe, rotor tips (0.244 m) to landing gear, centred
+    # 42 mm below the body origin (136 mm below to 52 mm above); an origin-centred box instead
+    # biased the RGB lag by about +7 ms (3 recordings).
+    rgb_half_extents_m: tuple[float, float, float] = (0.244, 0.244, 0.094)
+    rgb_box_centre_m: tuple[float, float, float] = (0.0, 0.0, -0.042)
 
 
 @dataclass(slots=True)
@@ -184,12 +191,14 @@ def _detect(cam: str, rec, tracker: BoxTracker, dt_s: float, detector: Any, para
     return (boxes[out.chosen_index] if out.chosen_index >= 0 else None), static
 
 
-def reference_tracks(tracks: Tracks, *, half_extents_m: tuple[float, float, float] = (0.124, 0.124, 0.1)
+def reference_tracks(tracks: Tracks, *, half_extents_m: tuple[float, float, float] = (0.124, 0.124, 0.1),
+                     boxes: Mapping[str, tuple[tuple[float, ...], tuple[float, ...]]] | None = None
                      ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """The truth per measured sensor: ``(t_ns (M,), values (M, D))`` on the VICON clock.
 
-    Cameras: centre of the image of the drone's box (px, :func:`project_box_centres_px`); lidar: the
-    drone's origin in the lidar frame, ``[x, y]`` m.
+    Cameras: centre of the image of the drone's box (px, :func:`project_box_centres_px`):
+    ``boxes[camera] = (half extents, centre in the body frame)``, else ``half_extents_m`` around
+    the origin; lidar: the drone's origin in the lidar frame, ``[x, y]`` m.
     """
     if not tracks.truth_t_ns or tracks.T_world_rig is None:
         return {}
@@ -208,8 +217,9 @@ def reference_tracks(tracks: Tracks, *, half_extents_m: tuple[float, float, floa
         if sensor == "lidar":
             out[sensor] = (t, transform_points(invert_T(T_world_s), P)[:, :2])
         elif sensor in tracks.K:
-            uv = project_box_centres_px(Ts, half_extents_m=np.asarray(half_extents_m), K=tracks.K[sensor],
-                                        T_world_cam=T_world_s)
+            half, centre = (boxes or {}).get(sensor, (half_extents_m, (0.0, 0.0, 0.0)))
+            uv = project_box_centres_px(Ts, half_extents_m=np.asarray(half), centre_m=np.asarray(centre),
+                                        K=tracks.K[sensor], T_world_cam=T_world_s)
             ok = np.isfinite(uv).all(axis=1)
             out[sensor] = (t[ok], uv[ok])
     return out
@@ -246,7 +256,8 @@ def motion_offsets(source, *, sensors: Iterable[str] = ("thermal", "lidar"), tru
         recording cannot serve (no stream, no calibration, no detector) is absent or not ``ok``.
     """
     tracks = collect_tracks(source, sensors=sensors, truth_boxes=truth_boxes, detector=detector, params=collect)
-    refs = reference_tracks(tracks, half_extents_m=collect.drone_half_extents_m)
+    refs = reference_tracks(tracks, half_extents_m=collect.drone_half_extents_m,
+                            boxes={"rgb": (collect.rgb_half_extents_m, collect.rgb_box_centre_m)})
     out: dict[str, MotionOffset] = {}
     for sensor in sensors:
         ref = refs.get(sensor)
