@@ -129,7 +129,7 @@ def _plots(data: ReportData, out_dir: Path) -> list[Path]:
     return written
 
 
-def _envelope(t: np.ndarray, y: np.ndarray, max_points: int = 4000) -> tuple[np.ndarray, np.ndarray]:
+def _envelope(t: np.ndarray, y: np.ndarray, max_points: int = 1500) -> tuple[np.ndarray, np.ndarray]:
     """At most ``max_points`` points that draw like all of them: each bucket's min and max, in time
     order (a single late message still shows as a spike); drawing 6000 points per line was the
     slowest part of the report."""
@@ -137,16 +137,18 @@ def _envelope(t: np.ndarray, y: np.ndarray, max_points: int = 4000) -> tuple[np.
     t, y = np.asarray(t[:n], float), np.asarray(y[:n], float)
     if n <= max_points:
         return t, y
-    edges = np.linspace(0, n, max_points // 2 + 1).astype(int)
-    idx: list[int] = []
-    for lo, hi in zip(edges[:-1], edges[1:]):
-        seg = y[lo:hi]
-        if hi <= lo:
-            continue
-        if not np.isfinite(seg).any():
-            idx.append(lo)
-            continue
-        idx += sorted({lo + int(np.nanargmin(seg)), lo + int(np.nanargmax(seg))})
+    buckets = max_points // 2
+    k = -(-n // buckets)  # samples per bucket
+    Y = np.full(buckets * k, np.nan)
+    Y[:n] = y
+    Y = Y.reshape(buckets, k)
+    finite = np.isfinite(Y)
+    lo = np.argmin(np.where(finite, Y, np.inf), axis=1)
+    hi = np.argmax(np.where(finite, Y, -np.inf), axis=1)
+    rows = np.arange(buckets) * k
+    idx = np.stack([rows + np.minimum(lo, hi), rows + np.maximum(lo, hi)], axis=1).reshape(-1)
+    idx = idx[idx < n]
+    idx = idx[np.concatenate([[True], np.diff(idx) > 0])]  # a flat bucket gives one point, not two
     return t[idx], y[idx]
 
 
