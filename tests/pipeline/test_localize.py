@@ -6,7 +6,8 @@ import pytest
 from uav_replay.geometry import R_BODY_OPTICAL, intrinsics_from_fov, make_T, project, transform_points, invert_T
 from uav_replay.pipeline.localize import (DroneSize, FusionFilter, FusionMeasurement, LocalizeParams,
                                           PaperCalibration, WidthCalibration, WidthCalibrationParams,
-                                          finite_difference_velocity, localize_geometric, localize_paper)
+                                          finite_difference_velocity, localize_geometric, localize_paper,
+                                          remove_motion_blur)
 
 K = intrinsics_from_fov(640, 512, np.deg2rad(45.0))
 # Camera 1.2 m above the world origin looking along +x (optical z = world x).
@@ -41,6 +42,14 @@ def test_box_centre_below_the_tracked_origin_is_corrected():
     np.testing.assert_allclose(transform_points(T_WORLD_CAM, est.position_cam_m)[0], p, atol=1e-9)
     plain = localize_geometric(_box_of(p - [0, 0, 0.042]), K=K, T_world_cam=T_WORLD_CAM, drone=DRONE)
     assert plain.position_world_m[2] == pytest.approx(p[2] - 0.042)  # without it: too low
+
+
+def test_motion_blur_is_taken_off_the_box():
+    blurred = np.array([100.0, 50.0, 160.0, 80.0])  # 60 x 30 px, the drone moving 600 px/s to the right
+    sharp = remove_motion_blur(blurred, np.array([-600.0, 0.0]), 1 / 60)  # 10 px of smear, either direction
+    np.testing.assert_allclose(sharp, [105.0, 50.0, 155.0, 80.0])
+    np.testing.assert_allclose(remove_motion_blur(blurred, np.array([1e5, 1e5]), 0.01), [115, 57.5, 145, 72.5])
+    np.testing.assert_allclose(remove_motion_blur(blurred, np.array([600.0, 0.0]), 0.0), blurred)  # no shutter time
 
 
 def test_width_calibration_learns_the_apparent_width_from_lidar_sightings():

@@ -139,6 +139,24 @@ def localize_geometric(box_xyxy_px: np.ndarray, *, K: np.ndarray, T_world_cam: n
     return GeometricEstimate(p_world, p_cam, float(p_cam[2]), src, ray_unit, c, size, miss)
 
 
+def remove_motion_blur(box_xyxy_px: np.ndarray, velocity_px_s: np.ndarray, exposure_s: float) -> np.ndarray:
+    """The box of the drone at mid-exposure from the box of its blurred image.
+
+    A moving drone smears over ``|v| * exposure`` px during the shutter time, and the detector's
+    box spans the smear: at 1 m/s across the view and a 1/60 s shutter that is 17 mm, 3.5 % of a
+    Phantom's width, and range from size comes out 3.5 % short. Each side shrinks by half the
+    smear (the centre stays); a box never shrinks below half its size.
+
+    :param velocity_px_s: ``(2,)`` the box centre's velocity (px/s, e.g. the tracker's state).
+    :param exposure_s: shutter time (s), as the camera recorded it.
+    """
+    b = np.asarray(box_xyxy_px, np.float64).reshape(4)
+    w, h = b[2] - b[0], b[3] - b[1]
+    smear = np.abs(np.asarray(velocity_px_s, np.float64).reshape(2)) * max(float(exposure_s), 0.0)
+    dw, dh = min(smear[0], w / 2) / 2, min(smear[1], h / 2) / 2
+    return np.array([b[0] + dw, b[1] + dh, b[2] - dw, b[3] - dh])
+
+
 @dataclass(frozen=True, slots=True)
 class WidthCalibrationParams:
     """:param window: the last this many in-plane sightings are kept.

@@ -26,7 +26,7 @@ from uav_replay.pipeline.evaluate import Evaluator
 from uav_replay.pipeline.lidar import LidarBackground, LidarParams, LidarResult, segment_scan
 from uav_replay.pipeline.localize import (DroneSize, FusionFilter, FusionMeasurement, FusionParams, LocalizeParams,
                                           PaperCalibration, WidthCalibration, WidthCalibrationParams,
-                                          localize_geometric, localize_paper)
+                                          localize_geometric, localize_paper, remove_motion_blur)
 from uav_replay.pipeline.modality import ModalityDecision, ModalityParams, ModalitySwitch
 from uav_replay.pipeline.thermal import (BackgroundParams, StaticHeatModel, StaticHeatParams, ThermalBackground,
                                          ThermalParams, ThermalResult, detect_thermal, roi_around_box)
@@ -83,6 +83,8 @@ class RunParams:
     # What the thermal camera sees is the hot part: the motors (248 mm apart side-on, ~40 mm each),
     # the body and the gimbal under it (-85 to +50 mm); rotors and landing gear sit near ambient.
     drone_thermal: DroneSize = DroneSize(width_m=0.30, height_m=0.12, centre_up_m=-0.0175)
+    # Localize from the box at mid-exposure: the RGB box minus the smear over the recorded shutter time.
+    deblur: bool = True
     # Range from size uses the width the lidar measured at in-plane sightings (None: the configured one).
     width_calibration: WidthCalibrationParams | None = WidthCalibrationParams()
     thermal: ThermalParams = ThermalParams()
@@ -495,6 +497,8 @@ class Runner:
                and _touches_frame_edge(out.detection_xyxy_px, width_px=calib.width, height_px=calib.height))
         if box is not None and calib is not None and T_world_rig is not None and not cut:
             t0 = time.perf_counter()
+            if p.deblur and b.exposure is not None and out.track is not None and out.track.x_post is not None:
+                box = remove_motion_blur(box, out.track.x_post[4:6], b.exposure.exposure_time_s)
             self._localize(out, box, calib, T_world_rig)
             self._time("localize", t0, out)
 
