@@ -61,7 +61,7 @@ def test_precedence_cli_over_file_over_defaults(tmp_path):
     ("[clock]\nmode = \"fast\"\n", "clock.mode: expected one of"),
     ("[topics]\ncamera = \"/x\"\n", "unknown role 'camera'"),
     ("[sync]\nslop_ms = true\n", "sync.slop_ms: expected float"),
-    ("[check\n", "invalid TOML"),
+    ("[check\n", "is not valid TOML"),
 ])
 def test_bad_config_is_a_usage_error(tmp_path, text, words):
     with pytest.raises(UsageError, match=__import__("re").escape(words)):

@@ -32,13 +32,13 @@ import re
 import shutil
 import socket
 import time
-import tomllib
 import uuid
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 from uav_replay.errors import ReplayError, UsageError
+from uav_replay.replay.config import read_toml
 from uav_replay.replay.runner import RunParams
 
 BOOKKEEPING_DIR = ".batch"
@@ -197,12 +197,7 @@ def load_sweep(path: str | os.PathLike, *, base: RunParams = RunParams()) -> tup
     :raises UsageError: unreadable or invalid TOML, no sets, a bad or repeated name, a bad key.
     """
     p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except OSError as e:
-        raise UsageError(f"cannot read sweep {p}: {e.strerror or e}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise UsageError(f"sweep {p} is not valid TOML: {e}") from None
+    data = read_toml(p, what="sweep")
     extra = sorted(set(data) - {"set"})
     if extra:
         raise UsageError(f"sweep {p}: unknown top-level key {extra[0]!r}; expected only [[set]] tables")

@@ -167,6 +167,22 @@ def _override(sensor: str, values: Mapping[str, Any]) -> ClockOverride:
     return ClockOverride(**out)
 
 
+def read_toml(path: str | os.PathLike, *, what: str) -> dict[str, Any]:
+    """The TOML file at ``path`` as a dict (``what`` names it in errors: "config", "sweep").
+
+    :raises UsageError: one line for a missing or unreadable file, or a TOML syntax error.
+    """
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise UsageError(f"cannot read {what} {path}: not found") from None
+    except OSError as e:
+        raise UsageError(f"cannot read {what} {path}: {e.strerror or e}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise UsageError(f"{what} {path} is not valid TOML: {e}") from None
+
+
 def load_config(path: str | os.PathLike | None, *, contract: Contract = DEFAULT_CONTRACT,
                 ignore_sections: Iterable[str] = ()) -> ReplayConfig:
     """Read a TOML config file; None gives the defaults.
@@ -175,15 +191,7 @@ def load_config(path: str | os.PathLike | None, *, contract: Contract = DEFAULT_
     """
     if path is None:
         return ReplayConfig(contract=contract)
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise UsageError(f"config file {path} not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise UsageError(f"config file {path}: invalid TOML: {e}") from None
-    except OSError as e:
-        raise UsageError(f"config file {path}: cannot read: {e.strerror}") from None
+    data = read_toml(path, what="config file")
     return parse_config(data, contract=contract, ignore_sections=ignore_sections, path=str(path))
 
 

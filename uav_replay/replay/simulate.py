@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import os
 import time
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
-from uav_replay.errors import SimError, UsageError
+from uav_replay.errors import SimError
+from uav_replay.replay.config import read_toml
 from uav_replay.replay.writer import RecordingWriter
 from uav_replay.schemas.contract import TRUTH_METADATA_NAME
 from uav_replay.sim import simulate_messages
@@ -46,12 +46,7 @@ def load_scenario(name: str = "default", config: str | os.PathLike | None = None
     if config is None:
         return base
     path = Path(config)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as e:
-        raise UsageError(f"cannot read config {path}: {e.strerror or e}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise UsageError(f"config {path} is not valid TOML: {e}") from None
+    data = read_toml(path, what="config")
     if "name" in data and data["name"] != name and name == "default":
         base = scenario_preset(str(data["name"]))
     return from_dict(data, base=base)
