@@ -17,6 +17,7 @@ Frames: camera optical (x right, y down, z forward), ``world`` = VICON. Lengths 
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -180,14 +181,13 @@ class WidthCalibration:
     def __init__(self, configured_m: float, params: WidthCalibrationParams = WidthCalibrationParams()) -> None:
         self.configured_m = float(configured_m)
         self.params = params
-        self._samples: list[float] = []
+        self._samples: deque[float] = deque(maxlen=params.window)
 
     def observe(self, est: GeometricEstimate, K: np.ndarray) -> None:
         """Record an in-plane estimate (``range_source == "lidar"``); others are ignored."""
         if est.range_source != SOURCE_LIDAR or not est.depth_m > 0:
             return
         self._samples.append(est.depth_m * float(est.box_size_px[0]) / float(K[0][0]))
-        del self._samples[:-self.params.window]
 
     @property
     def samples(self) -> int:

@@ -340,9 +340,10 @@ class RgbDetector:
     Not thread-safe (one torch model); call :meth:`detect` once per frame.
     """
 
-    def __init__(self, model: Any, arch: RgbArch, params: RgbParams, info: dict[str, Any], device: str) -> None:
+    def __init__(self, model: Any, arch: RgbArch, params: RgbParams, info: dict[str, Any], device: str,
+                 state: dict[str, Any] | None = None) -> None:
         self.model = model
-        self.state: dict[str, Any] = {}  # the weights (fp32), for building variants: from_state(arch, state)
+        self.state = state or {}  # the weights (fp32), for building variants: from_state(arch, state)
         self.arch = arch
         self.params = params
         self.info = info
@@ -363,11 +364,10 @@ class RgbDetector:
             first = str(e).splitlines()[0] if str(e) else "mismatch"
             raise PipelineError(f"detector weights do not fit the architecture they name: {first}") from None
         model.eval().to(device)
-        det = RgbDetector(model, arch, params, dict(info or {}), device)
-        det.state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        state = {k: v.detach().clone() for k, v in model.state_dict().items()}  # before the backbone is frozen
         if params.compile_backbone and device == "cpu":
             model.backbone = _frozen_backbone(model.backbone)
-        return det
+        return RgbDetector(model, arch, params, dict(info or {}), device, state)
 
     def _run(self, image_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         import torch

@@ -145,7 +145,7 @@ def log_scan(cols: "Columns", points_lidar_m: np.ndarray, cluster_ids: np.ndarra
 def log_clusters(cols: "Columns", centres_lidar_m: np.ndarray, labels: Sequence[str]) -> None:
     """Cluster centres with their D and L (labels such as ``"D 4.12 m  L 0.31 m"``); none = empty."""
     c = np.asarray(centres_lidar_m, np.float32).reshape(-1, 3)
-    cols.add_instances(paths.LIDAR_CLUSTERS, rr.Points3D, len(c), positions=c, labels=list(labels)[:len(c)])
+    cols.add_instances(paths.LIDAR_CLUSTERS, rr.Points3D, len(c), positions=c, labels=list(labels))
 
 
 def log_point(cols: "Columns", path: str, position_m: np.ndarray | None) -> None:
