@@ -8,14 +8,28 @@ Transforms are 4x4 homogeneous matrices named by their frames: ``T_a_b`` maps po
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+
+def quat_to_matrix(q_xyzw: np.ndarray) -> np.ndarray:
+    """``(3, 3)`` rotation matrix of a quaternion ``[x, y, z, w]`` (normalised first), as
+    ``scipy.spatial.transform.Rotation.from_quat(q).as_matrix()`` gives it.
+
+    Written out because it runs for every pose of a replay (~5 us here against scipy's ~90 us) and
+    importing ``scipy.spatial`` costs 0.45 s of every start-up.
+    """
+    x, y, z, w = np.asarray(q_xyzw, np.float64) / np.linalg.norm(q_xyzw)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
 
 
 def make_T(rotation: np.ndarray, translation_m: np.ndarray) -> np.ndarray:
     """4x4 transform from a ``(3, 3)`` rotation matrix or ``(4,)`` quaternion and a ``(3,)`` translation."""
     T = np.eye(4)
     R = np.asarray(rotation, np.float64)
-    T[:3, :3] = Rotation.from_quat(R).as_matrix() if R.shape == (4,) else R
+    T[:3, :3] = quat_to_matrix(R) if R.shape == (4,) else R
     T[:3, 3] = np.asarray(translation_m, np.float64)
     return T
 
@@ -36,6 +50,9 @@ def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 
 def quat_from_T(T: np.ndarray) -> np.ndarray:
+    """Quaternion ``[x, y, z, w]`` of the rotation of ``T`` (scipy's sign convention)."""
+    from scipy.spatial.transform import Rotation
+
     return Rotation.from_matrix(T[:3, :3]).as_quat()
 
 

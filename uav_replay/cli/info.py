@@ -33,7 +33,7 @@ def describe(src: Source, name: str) -> dict[str, Any]:
     streamed = any(c.message_count is None for c in infos) or src.recovered
     start_ns, end_ns = src.start_ns, src.end_ns
     if streamed:
-        for m in src.iter_raw(log_time_order=False):
+        for m in src.iter_raw(log_time_order=False, payload_head=0):  # counts and times only
             t = m.log_time_ns
             counts[m.topic] = counts.get(m.topic, 0) + 1
             if m.topic not in first or t < first[m.topic]:

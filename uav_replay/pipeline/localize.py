@@ -19,11 +19,14 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 from uav_replay.geometry import invert_T, transform_points
+
+if TYPE_CHECKING:
+    from filterpy.kalman import KalmanFilter
 
 SOURCE_RGB = "rgb"
 SOURCE_THERMAL = "thermal"
@@ -331,6 +334,8 @@ class FusionFilter:
             if not meas:
                 return FusionOutput(None, None, None, None, None, None, 0)
             first = meas.pop(0)
+            from filterpy.kalman import KalmanFilter  # at the first estimate: it imports scipy.stats (~0.6 s)
+
             kf = KalmanFilter(dim_x=6, dim_z=3)
             kf.H = np.hstack([np.eye(3), np.zeros((3, 3))])
             kf.x = np.concatenate([np.asarray(first.position_world_m, np.float64).reshape(3), np.zeros(3)]).reshape(6, 1)

@@ -12,12 +12,15 @@ candidates. Ids live on the instance.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
-from scipy.stats import chi2
 
 from uav_replay.geometry import box_iou_xyxy
+
+if TYPE_CHECKING:
+    from filterpy.kalman import KalmanFilter
 
 _DIM_X = 8
 _DIM_Z = 4
@@ -121,6 +124,14 @@ def z_to_box(z: np.ndarray) -> np.ndarray:
     return np.array([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2])
 
 
+@lru_cache(maxsize=8)
+def _chi2_gate(prob: float, dof: int) -> float:
+    """Squared Mahalanobis distance that holds ``prob`` of true measurements (chi-square quantile)."""
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(prob, dof))
+
+
 class BoxTracker:
     """Single-target box tracker. Call :meth:`step` once per frame, even with no detections."""
 
@@ -131,7 +142,6 @@ class BoxTracker:
         self._id: int | None = None
         self._hits = 0
         self._misses = 0
-        self._gate = float(chi2.ppf(params.gate_prob, _DIM_Z))
         H = np.zeros((_DIM_Z, _DIM_X))
         H[:, :4] = np.eye(4)
         self._H = H
@@ -155,6 +165,8 @@ class BoxTracker:
         return F, Q
 
     def _birth(self, z: np.ndarray) -> None:
+        from filterpy.kalman import KalmanFilter  # here, not at import: filterpy pulls in scipy.stats (~0.6 s)
+
         kf = KalmanFilter(dim_x=_DIM_X, dim_z=_DIM_Z)
         kf.H = self._H.copy()
         kf.R = self._R.copy()
@@ -208,7 +220,7 @@ class BoxTracker:
                 innov = zs - (self._H @ kf.x).reshape(1, -1)
                 d2 = np.einsum("ni,ij,nj->n", innov, np.linalg.inv(S), innov)
                 ious = box_iou_xyxy(pred_box, boxes)[0]
-            gated = usable & ((d2 <= self._gate) | ((ious >= p.iou_gate) if p.iou_gate > 0 else False))
+            gated = usable & ((d2 <= _chi2_gate(p.gate_prob, _DIM_Z)) | ((ious >= p.iou_gate) if p.iou_gate > 0 else False))
             if np.any(gated):
                 cost = d2 - p.score_weight * 2.0 * np.log(np.clip(scores, 1e-3, None))
                 chosen = int(np.flatnonzero(gated)[np.argmin(cost[gated])])

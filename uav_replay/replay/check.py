@@ -178,7 +178,6 @@ class CheckReport:
     streams: Mapping[str, StreamReport]
     sensors: Mapping[str, ClockFit]
     series: Mapping[str, StreamSeries] = field(repr=False, default_factory=dict)
-    bytes_read: int = 0
 
     @property
     def duration_s(self) -> float:
@@ -215,11 +214,12 @@ def check_recording(source, *, params: CheckParams = CheckParams(), contract: Co
     :raises ReplayError: the source holds no message at all.
     """
     contract = contract or getattr(source, "contract", None) or DEFAULT_CONTRACT
+    from uav_replay.replay.decode import STAMP_HEAD_BYTES
+
     stamp_ns_of = stamp_reader()
     logs: dict[str, array] = {}
     stamps: dict[str, array] = {}
-    nbytes = 0
-    for raw in source.iter_raw(None, start_ns, end_ns):
+    for raw in source.iter_raw(None, start_ns, end_ns, payload_head=STAMP_HEAD_BYTES):
         topic = raw.topic
         lg = logs.get(topic)
         if lg is None:
@@ -228,7 +228,6 @@ def check_recording(source, *, params: CheckParams = CheckParams(), contract: Co
         lg.append(raw.log_time_ns)
         s = stamp_ns_of(raw)
         stamps[topic].append(-1 if s is None else s)
-        nbytes += len(raw.data)
     if not logs:
         raise ReplayError(f"{recording or 'recording'}: expected messages, found none")
     arrays = {t: (np.frombuffer(logs[t], np.int64), np.frombuffer(stamps[t], np.int64)) for t in logs}
@@ -236,11 +235,11 @@ def check_recording(source, *, params: CheckParams = CheckParams(), contract: Co
     t_end = max(int(a[0].max()) for a in arrays.values())
     name = recording or str(getattr(source, "name", None) or getattr(source, "paths", "recording"))
     return analyse(arrays, contract=contract, params=params, start_ns=t_start, end_ns=t_end,
-                   recording=name, bytes_read=nbytes)
+                   recording=name)
 
 
 def analyse(arrays: Mapping[str, tuple[np.ndarray, np.ndarray]], *, contract: Contract, params: CheckParams,
-            start_ns: int, end_ns: int, recording: str, bytes_read: int = 0) -> CheckReport:
+            start_ns: int, end_ns: int, recording: str) -> CheckReport:
     """The report from per-topic ``(log_ns, stamp_ns)`` arrays in arrival order (stamp -1 = none)."""
     by_topic = contract.by_topic()
     fit_topics = {contract.topic(r) for r in FIT_ROLES}
@@ -280,8 +279,7 @@ def analyse(arrays: Mapping[str, tuple[np.ndarray, np.ndarray]], *, contract: Co
                                     f"{sensor} clock jumped {jump_ms:+.3f} ms", at_ns, "clock_jump" in params.fail_on))
     problems.sort(key=lambda p: (p.t_ns, p.topic, p.kind))
     passed = not any(p.fails for p in problems)
-    return CheckReport(recording, start_ns, end_ns, passed, tuple(problems), streams, dict(model.sensors), series,
-                       bytes_read)
+    return CheckReport(recording, start_ns, end_ns, passed, tuple(problems), streams, dict(model.sensors), series)
 
 
 def _q(a: np.ndarray, q: float) -> float:

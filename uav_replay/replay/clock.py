@@ -445,13 +445,15 @@ def estimate_clock(source, *, mode: TimeMode = TimeMode.CORRECTED, contract: Con
     if mode is not TimeMode.CORRECTED:
         return ClockModel(mode, {}, contract, int(t_ref_ns or 0))
     topics = fit_topics(contract)
+    from uav_replay.replay.decode import STAMP_HEAD_BYTES
+
     stamp_ns_of = stamp_reader()
     logs: dict[str, list] = {}
     stamps: dict[str, list] = {}
     from array import array
 
     first = None
-    for raw in source.iter_raw(list(topics), start_ns, end_ns):
+    for raw in source.iter_raw(list(topics), start_ns, end_ns, payload_head=STAMP_HEAD_BYTES):
         s = stamp_ns_of(raw)
         if first is None:
             first = raw.log_time_ns

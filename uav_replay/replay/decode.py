@@ -78,6 +78,10 @@ def cdr_stamp_ns(data: bytes, *, body_offset: int = 0) -> int | None:
     return sec * 1_000_000_000 + nanosec
 
 
+# Payload bytes :func:`stamp_ns_of` reads at most: encapsulation (4), a TFMessage's count (4), the stamp (8).
+STAMP_HEAD_BYTES = 16
+
+
 def stamp_ns_of(raw: Any) -> int | None:
     """``header.stamp`` of a CDR message in ns, read straight from its bytes (no decoding).
 

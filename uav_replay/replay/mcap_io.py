@@ -451,6 +451,9 @@ class McapFile:
             self.index.statistics is None or self.index.statistics.channel_count <= len(self.index.channels)
         ) or not any(b.is_chunk for b in self.index.blocks)
         self._damaged_blocks: set[int] = set()
+        # Chunks whose CRC already matched in this process (offsets): ``run`` reads the file twice
+        # (the check's pass, then the replay), and the second CRC of a GB costs ~1.4 s for nothing.
+        self._verified_blocks: set[int] = set()
 
     # -- channels ---------------------------------------------------------------------------
     def channels(self) -> dict[int, Channel]:
@@ -583,10 +586,11 @@ class McapFile:
         if not block.partial:
             if len(out) != usize:
                 raise McapDamage(f"chunk decompressed to {len(out)} bytes, header says {usize}")
-            if self.validate_crcs and crc != 0:
+            if self.validate_crcs and crc != 0 and block.offset not in self._verified_blocks:
                 found = zlib.crc32(out)
                 if found != crc:
                     raise McapDamage(f"chunk CRC mismatch (expected {crc:#010x}, found {found:#010x})")
+                self._verified_blocks.add(block.offset)
         return out
 
     def _fetch(self, block: Block, bufs: _Buffers | None = None) -> bytes | memoryview | BaseException:
@@ -600,11 +604,13 @@ class McapFile:
             return e
 
     def _load(self, block: Block, topics: frozenset[str] | None, start_ns: int | None, end_ns: int | None,
-              *, collect: bool = True, fetched: bytes | memoryview | BaseException | None = None) -> list[_Item]:
+              *, collect: bool = True, fetched: bytes | memoryview | BaseException | None = None,
+              payload_head: int | None = None) -> list[_Item]:
         """Read one block; returns its messages inside the window, in file order.
 
         :param fetched: the block's records as :meth:`_fetch` returned them (prefetched), or
             None to read them now.
+        :param payload_head: keep only the first ``payload_head`` bytes of each payload (None: all).
         """
         items: list[_Item] = []
         if block.offset in self._damaged_blocks and not block.partial:
@@ -640,8 +646,9 @@ class McapFile:
                             raise McapDamage(f"message on channel {cid}, which no channel record defines")
                     if topics is not None and names[0] not in topics:
                         continue
+                    d1 = b1 if payload_head is None else min(b1, b0 + MESSAGE_HEADER_SIZE + payload_head)
                     items.append((lt, block.offset, n, RawMessage(
-                        names[0], cid, seq, lt, pt, as_bytes(buf[b0 + MESSAGE_HEADER_SIZE:b1]), names[1], names[2], names[3], fi)))
+                        names[0], cid, seq, lt, pt, as_bytes(buf[b0 + MESSAGE_HEADER_SIZE:d1]), names[1], names[2], names[3], fi)))
                 elif opcode == Opcode.SCHEMA:
                     s = _parse(Schema, bytes(buf[b0:b1]))
                     self.index.schemas[s.id] = s
@@ -678,13 +685,16 @@ class McapFile:
 
     def iter_messages(self, *, topics: frozenset[str] | None = None, start_ns: int | None = None,
                       end_ns: int | None = None, log_time_order: bool = True,
-                      prefetch: bool = True) -> Iterator[RawMessage]:
+                      prefetch: bool = True, payload_head: int | None = None) -> Iterator[RawMessage]:
         """Messages with ``start_ns <= log_time < end_ns`` on ``topics`` (None = all).
 
         :param log_time_order: True: ascending log_time, equal times in file order, one block
             loaded at a time unless blocks overlap in time. False: file order.
         :param prefetch: read, decompress and CRC-check the next block in a background thread
             while this one is parsed (one block ahead: memory grows by one block's records).
+        :param payload_head: each message's ``data`` is only the first ``payload_head`` bytes of its
+            payload (None: all of it). Reading header stamps needs a dozen bytes, and copying a GB
+            of images out of the chunks only to drop them cost ~0.4 s per GB of the check's pass.
         """
         blocks = self._blocks(topics, start_ns, end_ns)
         # Blocks are loaded in (start_ns, offset) order in both modes' heaps; file order otherwise.
@@ -695,7 +705,7 @@ class McapFile:
             if not log_time_order:
                 for b in order:
                     fetched = fetcher.take(b) if fetcher is not None else None
-                    for item in load(b, topics, start_ns, end_ns, fetched=fetched):
+                    for item in load(b, topics, start_ns, end_ns, fetched=fetched, payload_head=payload_head):
                         yield item[3]
                 return
             heap: list[tuple] = [(b.start_ns, b.offset, -1, None, b) for b in blocks]
@@ -705,7 +715,7 @@ class McapFile:
                 _, _, _, items, j = pop(heap)
                 if items is None:
                     fetched = fetcher.take(j) if fetcher is not None else None
-                    items = load(j, topics, start_ns, end_ns, fetched=fetched)
+                    items = load(j, topics, start_ns, end_ns, fetched=fetched, payload_head=payload_head)
                     fetched = None
                     if not items:
                         continue
@@ -731,22 +741,27 @@ class McapFile:
 
 
 class _Prefetcher:
-    """Fetches blocks one ahead, in a given order, on one background thread.
+    """Fetches blocks ahead, in a given order, on ``depth`` background threads.
 
     :meth:`take` returns the fetched buffer (or exception) of the block asked for and starts
-    fetching the block after it; asked for a block out of order, it returns None (the caller
-    reads it itself). At most one fetch is in flight, so at most one block's records wait.
+    fetching the block ``depth`` after it; asked for a block out of order, it returns None (the
+    caller reads it itself). At most ``depth`` fetches are in flight, so at most ``depth`` blocks'
+    records wait. Two threads: decompression and CRC release the GIL, and one thread alone
+    could not keep up with the parser on a zstd file (~3 s per GB against ~1 s of parsing).
     """
 
-    def __init__(self, mcap_file: McapFile, order: list[Block]) -> None:
+    def __init__(self, mcap_file: McapFile, order: list[Block], *, depth: int = 2) -> None:
+        from collections import deque
         from concurrent.futures import ThreadPoolExecutor
 
         self._file = mcap_file
         self._order = order
-        self._next = 0  # index in order of the block being fetched
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-prefetch")
-        self._bufs = (_Buffers(), _Buffers())  # fetch i fills bufs[i % 2] while i - 1 is parsed
-        self._future = self._submit(0)
+        self._next = 0  # index in order of the next block take() expects
+        self._pool = ThreadPoolExecutor(max_workers=depth, thread_name_prefix="mcap-prefetch")
+        # fetch i fills bufs[i % (depth + 1)]: the depth in flight and the one being parsed
+        self._bufs = tuple(_Buffers() for _ in range(depth + 1))
+        self._futures = deque(self._submit(i) for i in range(depth))
+        self._submitted = depth
 
     def _submit(self, i: int):
         if i >= len(self._order):
@@ -754,19 +769,22 @@ class _Prefetcher:
         b = self._order[i]
         if b.offset in self._file._damaged_blocks and not b.partial:
             return None
-        return self._pool.submit(self._file._fetch, b, self._bufs[i % 2])
+        return self._pool.submit(self._file._fetch, b, self._bufs[i % len(self._bufs)])
 
     def take(self, block: Block) -> bytes | BaseException | None:
         i = self._next
-        if i >= len(self._order) or self._order[i] is not block:
+        if i >= len(self._order) or self._order[i] is not block or not self._futures:
             return None
-        fut = self._future
+        fut = self._futures.popleft()
         self._next = i + 1
-        self._future = self._submit(i + 1)
+        # block i - 1 is parsed by now (its messages are copied out), so its buffers are free
+        self._futures.append(self._submit(self._submitted))
+        self._submitted += 1
         return fut.result() if fut is not None else None
 
     def close(self) -> None:
-        if self._future is not None:
-            self._future.cancel()
-            self._future = None
+        for fut in self._futures:
+            if fut is not None:
+                fut.cancel()
+        self._futures.clear()
         self._pool.shutdown(wait=True)

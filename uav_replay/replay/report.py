@@ -212,9 +212,18 @@ def _position_plots(data: ReportData, out_dir: Path, plt, colours, tt, tm) -> li
 
 
 def _check_timing_plot(data: ReportData, out_dir: Path, plt) -> Path:
-    """Per topic: inter-arrival interval and log_time - stamp over time (the check's timing)."""
+    """Per topic: inter-arrival interval and log_time - stamp over time (the check's timing).
+
+    Margins are fixed rather than found by ``tight_layout``, and each axis has three y ticks: with
+    two dozen axes those two took over half of the plot's 2.2 s.
+    """
+    from matplotlib.ticker import MaxNLocator
+
     n = len(data.check_series)
-    fig, axes = plt.subplots(n, 2, figsize=(12, 1.8 * n + 1), squeeze=False)
+    height_in = 1.8 * n + 1
+    fig, axes = plt.subplots(n, 2, figsize=(12, height_in), squeeze=False, sharex=True)
+    fig.subplots_adjust(left=0.15, right=0.98, top=1 - 0.45 / height_in, bottom=0.45 / height_in,
+                        hspace=0.3, wspace=0.15)
     for row, (topic, s) in enumerate(sorted(data.check_series.items())):
         t = np.asarray(s.get("t_s", []))
         if len(t) > 1:
@@ -227,9 +236,11 @@ def _check_timing_plot(data: ReportData, out_dir: Path, plt) -> Path:
         for c in (0, 1):
             axes[row, c].grid(alpha=0.3)
             axes[row, c].tick_params(labelsize=7)
+            axes[row, c].yaxis.set_major_locator(MaxNLocator(3))
     axes[0, 0].set_title("inter-arrival interval (ms)")
     axes[0, 1].set_title("log_time - header.stamp (ms)")
-    fig.tight_layout()
+    for c in (0, 1):
+        axes[-1, c].set_xlabel("time (s)", fontsize=8)
     path = out_dir / "check_timing.png"
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -379,7 +379,6 @@ class Runner:
         out = FrameResult(b.camera, b.index, b.t_ns, b)
         self.frames[b.camera] += 1
         calib = self._calibration(b)
-        T_world_rig = _pose_T(b.T_world_rig) if b.T_world_rig is not None else None
         if b.T_world_drone is not None:
             out.truth_m = np.asarray(b.T_world_drone.translation_m, float)
         if b.truth is not None and b.truth.boxes:
@@ -399,6 +398,7 @@ class Runner:
                 out.lidar_is_new = True
             out.lidar = self._lidar
             return out
+        T_world_rig = _pose_T(b.T_world_rig) if b.T_world_rig is not None else None
 
         # Lidar: once per scan (several camera frames share the nearest scan).
         if b.scan is not None and self.has_lidar:
@@ -659,9 +659,8 @@ def _touches_frame_edge(box_xyxy_px: np.ndarray, *, width_px: int, height_px: in
 def _raw_scan(scan) -> LidarFrame:
     """A scan as points only (passthrough): every valid return, no clusters."""
     r = np.asarray(scan.ranges_m, np.float64)
-    ang = scan.angles_rad
     ok = np.isfinite(r)
-    pts = np.stack([r * np.cos(ang), r * np.sin(ang), np.zeros_like(r)], axis=1)[ok]
+    pts = scan.beam_directions()[ok] * r[ok, None]
     empty = LidarResult((), np.zeros(len(r), bool), ok, 0, False)
     return LidarFrame(scan.stamp_ns, pts, np.full(len(pts), -1), empty, np.zeros((0, 3)))
 

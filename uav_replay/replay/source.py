@@ -242,7 +242,7 @@ class Source:
             self._logged[i] = len(f.index.warnings)
 
     def iter_raw(self, topics: Iterable[str] | None = None, start_ns: int | None = None, end_ns: int | None = None,
-                 *, log_time_order: bool = True) -> Iterator[RawMessage]:
+                 *, log_time_order: bool = True, payload_head: int | None = None) -> Iterator[RawMessage]:
         """Messages with ``start_ns <= log_time < end_ns`` on ``topics`` (None = all topics).
 
         :param start_ns: inclusive lower bound on log_time, ns; None = from the start.
@@ -250,11 +250,14 @@ class Source:
         :param log_time_order: True: ascending log_time, equal times in file order then file
             index (memory: the chunks whose time ranges overlap). False: each file in file
             order, files one after the other.
+        :param payload_head: ``data`` holds only the first ``payload_head`` bytes of each payload
+            (enough for a header stamp, see :data:`STAMP_HEAD_BYTES`); None = the whole payload.
         """
         if isinstance(topics, str):
             topics = [topics]
         tset = frozenset(topics) if topics is not None else None
-        iters = [f.iter_messages(topics=tset, start_ns=start_ns, end_ns=end_ns, log_time_order=log_time_order)
+        iters = [f.iter_messages(topics=tset, start_ns=start_ns, end_ns=end_ns, log_time_order=log_time_order,
+                                 payload_head=payload_head)
                  for f in self._files]
         try:
             if len(iters) == 1:

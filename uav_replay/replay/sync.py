@@ -84,6 +84,10 @@ class SyncStats:
         d[camera] = d.get(camera, 0) + 1
 
 
+def _sample_time(sample: tuple[int, TransformRecord]) -> int:
+    return sample[0]
+
+
 def interpolate_pose(samples: list[tuple[int, TransformRecord]], t_ns: int, *,
                      max_gap_ns: int = MAX_POSE_GAP_NS) -> TransformRecord | None:
     """Pose at ``t_ns`` from ``(t, pose)`` samples sorted by t: linear position, slerp rotation.
@@ -93,12 +97,11 @@ def interpolate_pose(samples: list[tuple[int, TransformRecord]], t_ns: int, *,
     """
     if not samples:
         return None
-    keys = [s[0] for s in samples]
-    j = bisect.bisect_left(keys, t_ns)
-    if j < len(keys) and keys[j] == t_ns:
+    j = bisect.bisect_left(samples, t_ns, key=_sample_time)
+    if j < len(samples) and samples[j][0] == t_ns:
         p = samples[j][1]
         return TransformRecord(t_ns, p.parent_frame, p.child_frame, p.translation_m.copy(), p.rotation_xyzw.copy())
-    if j == 0 or j == len(keys):
+    if j == 0 or j == len(samples):
         return None
     (ta, a), (tb, b) = samples[j - 1], samples[j]
     if tb - ta > max_gap_ns:

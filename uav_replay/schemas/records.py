@@ -15,6 +15,7 @@ protobuf messages into these, and the simulator produces them. Conventions:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -185,6 +186,14 @@ class ExposureRecord:
                               float(_get(msg, "exposure_time")))
 
 
+@lru_cache(maxsize=16)
+def _beam_directions(angle_min_rad: float, increment_rad: float, n: int) -> np.ndarray:
+    a = angle_min_rad + increment_rad * np.arange(n)
+    d = np.stack([np.cos(a), np.sin(a), np.zeros(n)], axis=1)
+    d.flags.writeable = False
+    return d
+
+
 @dataclass(frozen=True, slots=True)
 class ScanRecord:
     """A planar lidar scan (``sensor_msgs/LaserScan``), beams counter-clockwise from ``angle_min_rad``.
@@ -209,6 +218,11 @@ class ScanRecord:
     def angles_rad(self) -> np.ndarray:
         """``(N,) float64`` beam angles in the lidar frame (0 = +x forward, CCW positive)."""
         return self.angle_min_rad + self.angle_increment_rad * np.arange(len(self.ranges_m))
+
+    def beam_directions(self) -> np.ndarray:
+        """``(N, 3) float64`` unit vector of each beam in the lidar frame (read-only; the same
+        array for every scan of one lidar, so a replay does not take 1081 cosines 40 times a second)."""
+        return _beam_directions(float(self.angle_min_rad), float(self.angle_increment_rad), len(self.ranges_m))
 
     def to_ros(self) -> dict[str, Any]:
         return {
