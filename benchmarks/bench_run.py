@@ -3,7 +3,7 @@
 ``rerun mcap convert`` (the Rust converter, same run), the sink's share of wall time, .rrd size vs
 image bytes, and peak RSS against recording length.
 
-    .venv/bin/python benchmarks/bench_run.py [--duration 60] [--rss-durations 10,60,300] [--weights FILE]
+    .venv/bin/python benchmarks/bench_run.py [--duration 60] [--rss-durations 10,60,300] [--weights FILE] [--repeats 3]
 
 ``realtime_factor`` is recording seconds / wall seconds of the whole ``run`` process (start-up,
 check, clock fit, replay, .rrd, report and its PNG plots), what a user waits for;
@@ -97,6 +97,7 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--rss-durations", default="10,60,300")
     ap.add_argument("--workdir", default="/tmp/uav_replay_bench_run")
+    ap.add_argument("--repeats", type=int, default=3, help="passthrough / convert pairs (median ratio)")
     ap.add_argument("--skip-rgb", action="store_true", help="skip the RGB-mode run (slowest)")
     ap.add_argument("--weights", help="RGB detector weights (default: the shipped file)")
     ap.add_argument("--out", default=str(REPO / "benchmarks" / "results" / "run.json"))
@@ -113,6 +114,7 @@ def main() -> int:
 
     def run_mode(name: str, extra: list[str]) -> dict:
         out = work / f"{name}.rrd"
+        out.unlink(missing_ok=True)  # every timed command writes a new file (replacing one costs its flush)
         t = timed(CLI + ["run", str(rec), "-o", str(out), "--force", "--no-progress",
                          "--report", str(work / f"{name}_report")] + extra, env)
         rep = json.loads((work / f"{name}_report" / "report.json").read_text())
@@ -171,14 +173,26 @@ def main() -> int:
                        "cameras": list(params.cameras)}
         print(f"{key}: sink share of wall time ({'+'.join(params.cameras)}): "
               f"{result[key]['share_of_wall']:.3f}", flush=True)
-    # The Rust converter on the same file, same run.
+    # The Rust converter on the same file, same run, alternating with passthrough (the machine is
+    # shared: each pair runs seconds apart, and the ratio reported is the median of the pairs).
     rerun = str(Path(PY).parent / "rerun")
-    t = timed([rerun, "mcap", "convert", str(rec), "-o", str(work / "convert.rrd")], env)
-    result["rerun_mcap_convert_wall_s"] = t["wall_s"]
+    pairs = []
+    for _ in range(a.repeats):
+        pt = run_mode("passthrough", ["--passthrough"])
+        (work / "convert.rrd").unlink(missing_ok=True)
+        t = timed([rerun, "mcap", "convert", str(rec), "-o", str(work / "convert.rrd")], env)
+        pairs.append({"passthrough_wall_s": pt["wall_s"], "convert_wall_s": t["wall_s"],
+                      "passthrough_cpu_s": pt["cpu_s"], "convert_cpu_s": t["cpu_s"],
+                      "ratio": pt["wall_s"] / t["wall_s"]})
+        print(f"rerun mcap convert wall {t['wall_s']:.1f} s  -> passthrough / convert = {pairs[-1]['ratio']:.2f}",
+              flush=True)
+    ratios = sorted(p["ratio"] for p in pairs)
+    result["passthrough_vs_convert"] = pairs
+    result["rerun_mcap_convert_wall_s"] = sorted(p["convert_wall_s"] for p in pairs)[len(pairs) // 2]
     result["rerun_mcap_convert_rrd_mb"] = (work / "convert.rrd").stat().st_size / 1e6
-    result["passthrough_over_convert"] = pt["wall_s"] / t["wall_s"]
-    print(f"rerun mcap convert wall {t['wall_s']:.1f} s  -> passthrough / convert = "
-          f"{result['passthrough_over_convert']:.2f}", flush=True)
+    result["passthrough_over_convert"] = ratios[len(ratios) // 2]
+    print(f"passthrough / convert: median {result['passthrough_over_convert']:.2f} of {len(pairs)} pairs "
+          f"({', '.join(f'{r:.2f}' for r in ratios)})", flush=True)
     # Peak RSS against recording length (small frames so 300 s is affordable to simulate).
     rss = {}
     for d in [float(x) for x in a.rss_durations.split(",") if x]:

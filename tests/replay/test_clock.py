@@ -129,3 +129,20 @@ def test_estimate_clock_on_a_60s_recording(rec60):
         assert known.sensors[sensor].offset_ms == pytest.approx(DEFAULT_SENSORS[sensor].offset_ms, abs=1.0)
     with open_source(path) as src:
         assert estimate_clock(src, mode=TimeMode.LOG).sensors == {}
+
+
+def test_lower_hull_is_the_same_with_and_without_the_qhull_prefilter(monkeypatch):
+    import uav_replay.replay.clock as clock
+
+    rng = np.random.default_rng(3)
+    x = np.sort(rng.uniform(0, 60, 3000))
+    y = 0.02 * x + rng.exponential(2.0, 3000)  # a latency floor under one-sided noise
+    plain = clock._lower_hull(x, y)
+    monkeypatch.setattr(clock, "_QHULL_ABOVE", 100)
+    assert np.array_equal(plain, clock._lower_hull(x, y))
+    # every point lies on or above each hull edge
+    hx, hy = x[plain], y[plain]
+    for a in range(len(plain) - 1):
+        inside = (x >= hx[a]) & (x <= hx[a + 1])
+        line = hy[a] + (hy[a + 1] - hy[a]) * (x[inside] - hx[a]) / (hx[a + 1] - hx[a])
+        assert np.all(y[inside] >= line - 1e-9)

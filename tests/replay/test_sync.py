@@ -100,3 +100,19 @@ def test_unknown_camera_and_keyword_only(rec):
             iter_bundles(src, clock=clock, cameras=("ir",))
         with pytest.raises(TypeError):
             iter_bundles(src, clock)  # type: ignore[misc]
+
+
+def test_slerp_matches_scipy_on_random_pairs_including_opposite_signs_and_near_equal():
+    from scipy.spatial.transform import Rotation, Slerp
+
+    from uav_replay.replay.sync import slerp_xyzw
+
+    rng = np.random.default_rng(5)
+    pairs = [(rng.normal(size=4), rng.normal(size=4)) for _ in range(200)]
+    q = rng.normal(size=4)
+    pairs += [(q, q + 1e-7), (q, -q * 2.0)]  # nearly equal; the same rotation with the other sign
+    for a, b in pairs:
+        u = float(rng.uniform())
+        ref = Slerp([0.0, 1.0], Rotation.from_quat([a, b]))(u).as_matrix()
+        got = Rotation.from_quat(slerp_xyzw(a, b, u)).as_matrix()
+        np.testing.assert_allclose(got, ref, atol=1e-9)

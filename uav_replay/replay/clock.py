@@ -217,10 +217,12 @@ def fit_lower_envelope(x_ns: np.ndarray, y_ns: np.ndarray, *, x_ref_ns: float, w
 def _lower_hull(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Indices of the lower convex hull of ``(x, y)`` in increasing x (Andrew's monotone chain).
 
-    The chain runs over the qhull vertices when qhull succeeds (a few dozen points), else over all.
+    The chain runs on Python floats (~3 ms per 1000 points). Past :data:`_QHULL_ABOVE` points it
+    runs only over the qhull vertices when qhull succeeds: importing ``scipy.spatial`` costs 0.4 s,
+    which a recording of ordinary length should not pay at every start.
     """
     cand = np.arange(len(x))
-    if len(x) > 64:
+    if len(x) > _QHULL_ABOVE:
         try:
             from scipy.spatial import ConvexHull
 
@@ -229,18 +231,22 @@ def _lower_hull(x: np.ndarray, y: np.ndarray) -> np.ndarray:
             cand = np.arange(len(x))
     order = cand[np.lexsort((y[cand], x[cand]))]
     hull: list[int] = []
-    for i in order:
-        while len(hull) >= 2:
-            a, b = hull[-2], hull[-1]
-            cross = (x[b] - x[a]) * (y[i] - y[a]) - (y[b] - y[a]) * (x[i] - x[a])
-            if cross <= 0:
-                hull.pop()
-            else:
-                break
-        if hull and x[hull[-1]] == x[i]:
+    hx: list[float] = []
+    hy: list[float] = []
+    for i, xi, yi in zip(order.tolist(), x[order].tolist(), y[order].tolist()):
+        while len(hull) >= 2 and (hx[-1] - hx[-2]) * (yi - hy[-2]) - (hy[-1] - hy[-2]) * (xi - hx[-2]) <= 0:
+            hull.pop()
+            hx.pop()
+            hy.pop()
+        if hx and hx[-1] == xi:
             continue  # same x, higher y (lexsort put the lowest first)
-        hull.append(int(i))
+        hull.append(i)
+        hx.append(xi)
+        hy.append(yi)
     return np.asarray(hull, np.int64)
+
+
+_QHULL_ABOVE = 50_000
 
 
 def _slope_se(xs: np.ndarray, ys: np.ndarray, slope_s: float, b0: float, ax: float, *, window_s: float) -> float:

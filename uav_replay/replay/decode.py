@@ -321,14 +321,16 @@ class _Cursor:
         self.p = end
         return a
 
-    def blob(self) -> bytes:
+    def blob(self) -> memoryview:
+        """A ``uint8[]`` as a read-only view into the message (no copy: a frame's pixels are most of
+        the bytes a replay moves, and they are only ever read)."""
         n = self.uint32()
         end = self.p + n
         if end > len(self.b):
             raise _NotFast
-        v = self.b[self.p:end]
+        v = memoryview(self.b)[self.p:end].toreadonly()
         self.p = end
-        return bytes(v)
+        return v
 
     def header(self) -> tuple[int, str]:
         sec, nsec = (_STAMP_LE if self.e == "<" else _STAMP_BE).unpack_from(self.b, 4)

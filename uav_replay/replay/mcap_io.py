@@ -519,7 +519,8 @@ class McapFile:
             return
         self._damaged_blocks.add(block.offset)
         self.index.recovered = True
-        self.index.bytes_dropped += block.end - block.offset
+        if not block.partial:  # a partial block's bytes were counted by the scan that found the cut
+            self.index.bytes_dropped += block.end - block.offset
         self.index.warnings.append(
             f"{os.path.basename(self.path)}: {reason} in the block at byte {block.offset}; "
             f"its {block.end - block.offset} bytes dropped")

@@ -259,9 +259,16 @@ def write_report(data: ReportData, out_dir: str | Path, *, plots: bool = True) -
     _atomic_write(files["json"], json.dumps(data.summary, indent=2, default=_json_default).encode())
     _atomic_write(files["md"], markdown(data.summary).encode())
     if plots:
-        for p in _plots(data, out):
-            files[p.stem] = p
+        files.update(write_plots(data, out))
     return files
+
+
+def write_plots(data: ReportData, out_dir: str | Path) -> dict[str, Path]:
+    """Only the PNG plots (they need the series, not the summary): ``run`` draws them while the
+    Rerun sink is still writing the recording's tail, then writes the summary files."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    return {p.stem: p for p in _plots(data, out)}
 
 
 def _json_default(o: Any) -> Any:

@@ -289,7 +289,8 @@ class Runner:
                               start_ns=w0, end_ns=w1, contract=src.contract)
         self.sync_stats = stream.stats
         wanted = (b for b in stream if b.index % p.every == 0)
-        for b, frame in prefetch(wanted, self._decode_ahead, workers=p.workers):
+        # passthrough decodes nothing, so a pool would only add a hand-off per frame
+        for b, frame in prefetch(wanted, self._decode_ahead, workers=0 if p.passthrough else p.workers):
             yield self._step(b, frame)
 
     def _decode(self, b: Bundle, *, reduce: int = 1) -> np.ndarray | None:

@@ -16,9 +16,10 @@ arrival order (equal log times keep file order).
 from __future__ import annotations
 
 import bisect
+import math
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Iterator
+from typing import Any, Iterator
 
 import numpy as np
 
@@ -84,7 +85,8 @@ class SyncStats:
         d[camera] = d.get(camera, 0) + 1
 
 
-def _sample_time(sample: tuple[int, TransformRecord]) -> int:
+def _sample_time(sample: tuple[int, Any]) -> int:
+    """The time of a ``(t, record)`` buffer entry (the key the buffers are sorted and searched by)."""
     return sample[0]
 
 
@@ -114,22 +116,28 @@ def interpolate_pose(samples: list[tuple[int, TransformRecord]], t_ns: int, *,
 def slerp_xyzw(q0: np.ndarray, q1: np.ndarray, u: float) -> np.ndarray:
     """Spherical linear interpolation of unit quaternions ``[x, y, z, w]`` at ``u`` in [0, 1].
 
-    The shorter arc, as ``scipy.spatial.transform.Slerp`` takes it, in plain numpy (~10 us against
-    scipy's ~500 us for one pair: two poses are interpolated for every camera frame).
+    The shorter arc, as ``scipy.spatial.transform.Slerp`` takes it, on Python floats: ~3 us against
+    ~17 us with numpy on 4-vectors and ~500 us with scipy for one pair (two poses are interpolated
+    for every camera frame).
     """
-    a = np.asarray(q0, np.float64)
-    b = np.asarray(q1, np.float64)
-    a = a / np.linalg.norm(a)
-    b = b / np.linalg.norm(b)
-    d = float(a @ b)
+    ax, ay, az, aw = (float(v) for v in q0)
+    bx, by, bz, bw = (float(v) for v in q1)
+    na = math.sqrt(ax * ax + ay * ay + az * az + aw * aw)
+    nb = math.sqrt(bx * bx + by * by + bz * bz + bw * bw)
+    ax, ay, az, aw = ax / na, ay / na, az / na, aw / na
+    bx, by, bz, bw = bx / nb, by / nb, bz / nb, bw / nb
+    d = ax * bx + ay * by + az * bz + aw * bw
     if d < 0.0:  # the same rotation as -b, along the shorter arc
-        b, d = -b, -d
+        bx, by, bz, bw, d = -bx, -by, -bz, -bw, -d
     if d > 0.9999995:  # (nearly) the same rotation: linear is exact to rounding
-        q = a + u * (b - a)
+        wa, wb = 1.0 - u, u
     else:
-        th = np.arccos(d)
-        q = (np.sin((1.0 - u) * th) * a + np.sin(u * th) * b) / np.sin(th)
-    return q / np.linalg.norm(q)
+        th = math.acos(d)
+        s = math.sin(th)
+        wa, wb = math.sin((1.0 - u) * th) / s, math.sin(u * th) / s
+    x, y, z, w = wa * ax + wb * bx, wa * ay + wb * by, wa * az + wb * bz, wa * aw + wb * bw
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    return np.array([x / n, y / n, z / n, w / n])
 
 
 class BundleStream:
@@ -186,8 +194,7 @@ class BundleStream:
             st._add("frames", cam)
             scan, scan_dt = None, None
             if scans:
-                keys = [s[0] for s in scans]
-                j = bisect.bisect_left(keys, t_ns)
+                j = bisect.bisect_left(scans, t_ns, key=_sample_time)
                 best = None
                 for k in (j - 1, j):
                     if 0 <= k < len(scans) and abs(scans[k][0] - t_ns) <= slop_ns:
@@ -203,8 +210,7 @@ class BundleStream:
                 st._add("without_pose", cam)
             exposure = None
             if cam == "rgb":
-                keys = [e[0] for e in exposures]
-                j = bisect.bisect_right(keys, rec.stamp_ns)
+                j = bisect.bisect_right(exposures, rec.stamp_ns, key=_sample_time)
                 exposure = exposures[j - 1][1] if j else None
                 if exposure is None:
                     st._add("without_iso", cam)
@@ -240,13 +246,13 @@ class BundleStream:
                 if in_window:
                     pending.append((log_ns, t_ns, image_cam[topic], topic, rec))
             elif topic == t_lidar:
-                bisect.insort(scans, (t_ns, rec), key=lambda x: x[0])
+                bisect.insort(scans, (t_ns, rec), key=_sample_time)
             elif topic == t_drone:
-                bisect.insort(poses["drone"], (t_ns, rec), key=lambda x: x[0])
+                bisect.insort(poses["drone"], (t_ns, rec), key=_sample_time)
             elif topic == t_rig:
-                bisect.insort(poses["rig"], (t_ns, rec), key=lambda x: x[0])
+                bisect.insort(poses["rig"], (t_ns, rec), key=_sample_time)
             elif topic == t_exp:
-                bisect.insort(exposures, (rec.stamp_ns, rec), key=lambda x: x[0])
+                bisect.insort(exposures, (rec.stamp_ns, rec), key=_sample_time)
             elif topic in info_cam:
                 infos[info_cam[topic]] = rec
             elif topic in truth_cam:

@@ -44,13 +44,14 @@ class CompressedImageRecord:
     """A compressed camera frame (``sensor_msgs/CompressedImage``).
 
     :param format: ``"jpeg"`` or ``"png"`` (ROS allows e.g. ``"rgb8; jpeg compressed bgr8"``).
-    :param data: the encoded bytes, never re-encoded by this tool.
+    :param data: the encoded bytes, never re-encoded by this tool (a read-only ``memoryview`` into
+        the message when read from a recording: bytes-like, not copied).
     """
 
     stamp_ns: int
     frame_id: str
     format: str
-    data: bytes = field(repr=False)
+    data: bytes | memoryview = field(repr=False)
 
     def to_ros(self) -> dict[str, Any]:
         return {"header": _header(self.stamp_ns, self.frame_id), "format": self.format, "data": self.data}
@@ -81,6 +82,8 @@ class RawImageRecord:
     """An uncompressed frame (``sensor_msgs/Image``); ``data`` is row-major with ``step`` bytes per row.
 
     :param encoding: ROS encoding, e.g. ``"mono8"``, ``"mono16"``, ``"bgr8"``.
+    :param data: the pixels (bytes-like; a read-only ``memoryview`` into the message when read from
+        a recording).
     """
 
     stamp_ns: int
@@ -89,7 +92,7 @@ class RawImageRecord:
     height: int
     encoding: str
     step: int
-    data: bytes = field(repr=False)
+    data: bytes | memoryview = field(repr=False)
 
     def to_ros(self) -> dict[str, Any]:
         return {

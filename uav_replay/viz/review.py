@@ -62,6 +62,9 @@ class ReviewLogger:
         if isinstance(frame, CompressedImageRecord):
             rrd.log_jpeg(self.cols, fr.camera, frame.data)
         elif isinstance(frame, RawImageRecord):
+            if frame.encoding in ("mono8", "8UC1") and frame.step == frame.width:  # the recording's bytes as they are
+                rrd.log_mono_pixels(self.cols, fr.camera, frame.data, width_px=frame.width, height_px=frame.height)
+                return
             img = frame.to_array()
             rrd.log_mono_image(self.cols, fr.camera, img if img.ndim == 2 else img[..., 0])
 

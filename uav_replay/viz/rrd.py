@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 
 from uav_replay.viz import paths
@@ -102,8 +103,17 @@ def log_jpeg(cols: "Columns", modality: str, jpeg: bytes) -> None:
 def log_mono_image(cols: "Columns", modality: str, image_u8: np.ndarray) -> None:
     """A raw 8-bit frame (thermal), logged as a greyscale image."""
     h, w = image_u8.shape[:2]
-    cols.add(paths.image_path(modality), rr.Image, buffer=np.ascontiguousarray(image_u8).tobytes(),
-             format=rr.components.ImageFormat(width=w, height=h, color_model="L", channel_datatype="U8"))
+    log_mono_pixels(cols, modality, np.ascontiguousarray(image_u8).tobytes(), width_px=w, height_px=h)
+
+
+def log_mono_pixels(cols: "Columns", modality: str, pixels: bytes | memoryview, *, width_px: int,
+                    height_px: int) -> None:
+    """A raw 8-bit frame given as its ``width_px * height_px`` row-major bytes (a recording's own
+    buffer: logged without a copy of its own)."""
+    if len(pixels) != width_px * height_px:
+        raise ValueError(f"expected {width_px * height_px} bytes for {width_px}x{height_px} px, found {len(pixels)}")
+    cols.add(paths.image_path(modality), rr.Image, buffer=pixels,
+             format=rr.components.ImageFormat(width=width_px, height=height_px, color_model="L", channel_datatype="U8"))
 
 
 def log_mask(cols: "Columns", mask: np.ndarray) -> None:
@@ -219,8 +229,8 @@ class Columns:
         rows.lengths.append(n)
         for name, value in components.items():
             rows.values.setdefault(name, []).append(value)
-            if isinstance(value, (bytes, bytearray)):
-                self._bytes += len(value)
+            if isinstance(value, _BUFFERS):
+                self._bytes += memoryview(value).nbytes
         self._n += 1
         if self._n >= self.max_rows or self._bytes >= self.max_bytes:
             self.flush()
@@ -236,7 +246,8 @@ class Columns:
                 timeline = paths.TIMELINE_RGB_FRAME if modality == "rgb" else paths.TIMELINE_THERMAL_FRAME
                 indexes.append(rr.TimeColumn(timeline, sequence=np.asarray(rows.frames, np.int64)))
             if rows.lengths[0] is None:  # one instance a row
-                columns = archetype.columns(**rows.values)
+                columns = archetype.columns(**{name: _blob_column(vals) if isinstance(vals[0], _BUFFERS) else vals
+                                               for name, vals in rows.values.items()})
             else:
                 columns = archetype.columns(**{name: _concat(vals) for name, vals in rows.values.items()})
                 columns = columns.partition(rows.lengths)
@@ -255,6 +266,20 @@ class _Rows:
         self.frames: list[int] = []
         self.lengths: list[int | None] = []
         self.values: dict[str, list] = {}
+
+
+_BUFFERS = (bytes, bytearray, memoryview)
+_BLOB_TYPE = pa.list_(pa.field("item", pa.uint8(), nullable=False))  # rerun's Blob and ImageBuffer
+
+
+def _blob_column(values: list) -> pa.ListArray:
+    """One row per buffer as a ``list<uint8>`` array built with a single copy (the SDK's own
+    conversion copies each buffer, then concatenates them: twice the memory traffic)."""
+    lengths = np.fromiter((memoryview(v).nbytes for v in values), np.int64, len(values))
+    offsets = np.zeros(len(values) + 1, np.int32)
+    np.cumsum(lengths, out=offsets[1:])
+    flat = np.frombuffer(b"".join(values), np.uint8)
+    return pa.ListArray.from_arrays(pa.array(offsets), pa.array(flat), type=_BLOB_TYPE)
 
 
 def _concat(values: list) -> np.ndarray | list:

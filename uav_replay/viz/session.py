@@ -89,7 +89,7 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
     from uav_replay.replay.check import check_recording
     from uav_replay.replay.clock import estimate_clock
     from uav_replay.replay.config import check_params, load_config
-    from uav_replay.replay.report import write_report
+    from uav_replay.replay.report import write_plots, write_report
     from uav_replay.replay.source import open_source
     from uav_replay.viz import rrd
     from uav_replay.viz.blueprint import review_blueprint
@@ -158,6 +158,12 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
         finally:
             bar.close()
         logger.finish()
+        plots: dict[str, Path] = {}
+        if outputs.report_dir is not None:
+            # The sink encodes and writes on its own threads, seconds behind a fast replay such as
+            # --passthrough: drawing the plots before waiting for it overlaps the two.
+            runner.report.check_series = _check_series(check)
+            plots = write_plots(runner.report, outputs.report_dir)
         rec.flush()
         warnings = list(src.warnings)
         summary = runner.summary(recording=name, check={"passed": check.passed,
@@ -182,8 +188,7 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
     files: dict[str, Path] = {}
     if outputs.report_dir is not None:
         runner.report.summary = summary
-        runner.report.check_series = _check_series(check)
-        files = write_report(runner.report, outputs.report_dir)
+        files = {**write_report(runner.report, outputs.report_dir, plots=False), **plots}
     return RunResult(summary, rrd_path, files, wall, rec_s, interrupted, warnings)
 
 
