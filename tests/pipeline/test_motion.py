@@ -35,7 +35,7 @@ def test_recovers_injected_offset_with_bias_and_noise(offset_ms):
 
 def test_outliers_do_not_move_the_estimate():
     r = estimate_motion_offset(*_case(25.0, np.random.default_rng(2), outliers=20))
-    assert r.ok and abs(r.offset_ns - 25e6) <= 3 * r.precision_ns < 2e6
+    assert r.ok and abs(r.offset_ns - 25e6) <= 3 * r.precision_ns < 2.5e6
     assert r.inliers <= r.samples - 15
 
 

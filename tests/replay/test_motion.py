@@ -91,3 +91,38 @@ def test_check_motion_prints_each_offset(offset_recording, capsys):
     main(["check", str(offset_recording), "--motion"])
     text = capsys.readouterr().out
     assert "motion-based offset to VICON" in text and "thermal" in text and " ms +- " in text
+
+
+HOKUYO_OFFSET_MS = -20.0
+
+
+@pytest.fixture(scope="session")
+def lidar_recording(tmp_path_factory):
+    """30 s of the default flight (small images: only the lidar is measured here), lidar stamps
+    20 ms behind capture. The drone is in the scan plane in ~400 scans, in several passes."""
+    from uav_replay.replay.simulate import simulate_to_file
+
+    base = Scenario()
+    sc = replace(base, clock=Clocks(hokuyo=ClockParams(HOKUYO_OFFSET_MS, 5.0, 2.0, 0.4)),
+                 rgb=replace(base.rgb, width_px=320, height_px=180),
+                 thermal=replace(base.thermal, width_px=160, height_px=128))
+    path = tmp_path_factory.mktemp("motion_lidar") / "lidar.mcap"
+    simulate_to_file(path, sc, seed=21, duration_s=30.0)
+    return path
+
+
+def test_lidar_bearing_recovers_the_offset_within_6_ms(lidar_recording):
+    with open_source(lidar_recording) as src:
+        r = motion_offsets(src, sensors=("lidar",))["lidar"]
+    assert r.ok and r.samples >= 300
+    assert abs(r.offset_ns / 1e6 - HOKUYO_OFFSET_MS) <= 6.0  # measured 0.7-2.2 ms on three 30 s flights
+    assert r.precision_ns < 3e6
+
+
+def test_lidar_precision_is_honest_on_a_short_flight(offset_recording):
+    # 2.5 s: the drone crosses the scan plane once or twice; whatever the estimate, its reported
+    # precision must not claim what a couple of passes cannot give (it gates the run's use of it)
+    with open_source(offset_recording) as src:
+        r = motion_offsets(src, sensors=("lidar",))["lidar"]
+    if r.ok:
+        assert abs(r.offset_ns / 1e6 - (-20.0)) <= 3 * r.precision_ns / 1e6 or r.precision_ns > 5e6

@@ -34,6 +34,8 @@ class MotionParams:
     :param min_scale: floor on that scale (measurement units; keeps a perfect track usable).
     :param min_samples: fewer usable samples than this: no estimate (``ok`` False).
     :param iterations: Gauss-Newton refinements.
+    :param block_gap_s: / :param block_s: the jackknife's blocks of consecutive samples: a new
+        block after a gap over ``block_gap_s`` or once a block spans ``block_s``, s.
     """
 
     min_lag_ms: float = -200.0
@@ -43,6 +45,8 @@ class MotionParams:
     min_scale: float = 1e-3
     min_samples: int = 10
     iterations: int = 5
+    block_gap_s: float = 0.25
+    block_s: float = 0.5
 
     def __post_init__(self) -> None:
         if not self.max_lag_ms > self.min_lag_ms or not self.step_ms > 0 or self.min_samples < 3:
@@ -150,35 +154,68 @@ def estimate_motion_offset(meas_t_ns: np.ndarray, meas: np.ndarray, ref_t_ns: np
     mi, ti = m[inl], mts[inl]
     scale_r = max(float(np.sum(r * r)) / r.size, 1.0)
 
-    def fit(o_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        pred = _interp(ti - o_s, rts, r)
-        A = np.ones((len(ti), 1))
+    def fit(o_s: float, t: np.ndarray, y_meas: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        pred = _interp(t - o_s, rts, r)
+        A = np.ones((len(t), 1))
         if basis is not None:
-            A = np.column_stack([A, _interp(ti - o_s, rts, basis)])
-        y = mi - pred
+            A = np.column_stack([A, _interp(t - o_s, rts, basis)])
+        y = y_meas - pred
         coef = np.linalg.lstsq(A, y, rcond=None)[0]
-        v = _interp(ti - o_s, rts, vel)
+        v = _interp(t - o_s, rts, vel)
         vc = v - A @ np.linalg.lstsq(A, v, rcond=None)[0]
         return y - A @ coef, vc, (A @ coef).mean(axis=0)
 
-    for _ in range(p.iterations):
-        e, vc, bias = fit(o)
-        den = float(np.sum(vc * vc))
-        if den <= 1e-12 * len(vc) * scale_r:  # rounding of a still truth
-            return _failed("expected the truth to move during the measurements, found it still", n, dim)
-        step = -float(np.sum(vc * e)) / den
-        o = float(np.clip(o + step, lo_s, hi_s))
-        if abs(step) < 1e-7:
-            break
-    e, vc, bias = fit(o)
+    def refine(o_s: float, t: np.ndarray, y_meas: np.ndarray) -> float | None:
+        for _ in range(p.iterations):
+            e, vc, _ = fit(o_s, t, y_meas)
+            den = float(np.sum(vc * vc))
+            if den <= 1e-12 * len(vc) * scale_r:  # rounding of a still truth
+                return None
+            step = -float(np.sum(vc * e)) / den
+            o_s = float(np.clip(o_s + step, lo_s, hi_s))
+            if abs(step) < 1e-7:
+                break
+        return o_s
+
+    o = refine(o, ti, mi)
+    if o is None:
+        return _failed("expected the truth to move during the measurements, found it still", n, dim)
+    e, vc, bias = fit(o, ti, mi)
     n_bias = 1 if basis is None else 1 + basis.shape[1]
     dof = max(e.size - dim * n_bias - 1, 1)
     s2 = float(np.sum(e * e)) / dof
     precision_s = float(np.sqrt(s2 / max(float(np.sum(vc * vc)), 1e-300)))
+    # The Gauss-Newton error assumes independent residuals. They are not: a box or a cluster is
+    # off the truth by an amount that lasts (a pose, a cut through the drone), and a lidar sees
+    # the drone in a few passes through its plane. A jackknife over blocks of consecutive samples
+    # measures what that does to the offset (it was 10-100x the Gauss-Newton figure for a lidar
+    # on 15 s); the precision reported is the larger of the two.
+    blocks = _blocks(ti, gap_s=p.block_gap_s, max_s=p.block_s)
+    if blocks.max() + 1 >= 3:
+        g = int(blocks.max()) + 1
+        loo = [refine(o, ti[blocks != b], mi[blocks != b]) for b in range(g)]
+        loo = np.array([x for x in loo if x is not None])
+        if len(loo) >= 3:
+            jk = float(np.sqrt((len(loo) - 1) / len(loo) * np.sum((loo - loo.mean()) ** 2)))
+            precision_s = max(precision_s, jk)
     at_bound = k0 in (0, len(lags_s) - 1)
     return MotionOffset(True, int(round(o * 1e9)), precision_s * 1e9, n, int(inl.sum()),
                         float(np.sqrt(np.mean(np.sum(e * e, axis=1)))), bias, np.round(lags_s * 1e9).astype(np.int64),
                         cost, at_bound, "")
+
+
+def _blocks(t_s: np.ndarray, *, gap_s: float, max_s: float) -> np.ndarray:
+    """Block number of each sample (time order): a new block after a gap over ``gap_s`` or once a
+    block spans ``max_s``."""
+    out = np.zeros(len(t_s), np.int64)
+    b, start = 0, None
+    for i, t in enumerate(np.asarray(t_s, np.float64)):
+        if start is None:
+            start = t
+        elif t - t_s[i - 1] > gap_s or t - start > max_s:
+            b, start = b + 1, t
+        out[i] = b
+    return out
 
 
 def project_points_px(points_world_m: np.ndarray, *, K: np.ndarray, T_world_cam: np.ndarray) -> np.ndarray:

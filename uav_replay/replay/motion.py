@@ -265,10 +265,13 @@ def motion_offsets(source, *, sensors: Iterable[str] = ("thermal", "lidar"), tru
             continue
         if sensor == "lidar":
             mt, mv = _lidar_track(tracks, ref, collect.lidar_gate_m)
-            # Polar: the cluster centre sits on the drone's near side, a constant range bias, while
-            # the bearing is unbiased; bearing as arc length at the median range (m).
+            # Bearing only, as arc length at the median range (m). The range is no clock: the
+            # cluster sits on the drone's near side, and how near depends on where the plane cuts
+            # the drone, which changes as it climbs or sinks through the plane - its range residual
+            # follows the radial velocity like a lag of 20-65 ms (3 recordings of 30 s), while the
+            # bearing's stays within 3 ms.
             r0 = float(np.median(np.hypot(ref[1][:, 0], ref[1][:, 1])))
-            mv, ref = _polar(mv, r0), (ref[0], _polar(ref[1], r0))
+            mv, ref = _polar(mv, r0)[:, :1], (ref[0], _polar(ref[1], r0)[:, :1])
         else:
             mt = np.asarray(tracks.meas_t_ns.get(sensor, []), np.int64)
             mv = np.asarray(tracks.meas.get(sensor, []), np.float64).reshape(-1, 2)
