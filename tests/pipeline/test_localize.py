@@ -16,10 +16,16 @@ DRONE = DroneSize(width_m=0.3, height_m=0.15)
 
 
 def _box_of(p_world, drone=DRONE):
+    """The box of a body of the drone's width and height at ``p_world``: the images of its
+    extreme points across the line of sight (horizontally and vertically), around the centre's image."""
     p_cam = transform_points(invert_T(T_WORLD_CAM), p_world)[0]
     (u, v), = project(K, p_cam[None])[0]
-    w = K[0, 0] * drone.width_m / p_cam[2]
-    h = K[1, 1] * drone.height_m / p_cam[2]
+    x, y = p_cam[0] / p_cam[2], p_cam[1] / p_cam[2]
+    across_h = np.array([1.0, 0.0, -x]) / np.hypot(1.0, x)  # horizontal, perpendicular to the ray
+    across_v = np.array([0.0, 1.0, -y]) / np.hypot(1.0, y)
+    ends_h = project(K, np.array([p_cam - across_h * drone.width_m / 2, p_cam + across_h * drone.width_m / 2]))[0]
+    ends_v = project(K, np.array([p_cam - across_v * drone.height_m / 2, p_cam + across_v * drone.height_m / 2]))[0]
+    w, h = ends_h[1, 0] - ends_h[0, 0], ends_v[1, 1] - ends_v[0, 1]
     return np.array([u - w / 2, v - h / 2, u + w / 2, v + h / 2])
 
 
@@ -27,21 +33,31 @@ def test_known_box_at_known_depth_back_projects_to_the_point():
     p = np.array([5.0, 0.7, 1.6])
     est = localize_geometric(_box_of(p), K=K, T_world_cam=T_WORLD_CAM, drone=DRONE)
     assert est.range_source == "size"
-    np.testing.assert_allclose(est.position_world_m, p, atol=1e-9)
-    assert est.depth_m == pytest.approx(5.0)
+    np.testing.assert_allclose(est.position_world_m, p, atol=1e-4)  # to the box's second-order perspective
+    assert est.depth_m == pytest.approx(5.0, abs=1e-4)
     mean = localize_geometric(_box_of(p), K=K, T_world_cam=T_WORLD_CAM, drone=DRONE,
                               params=LocalizeParams(size_from="mean"))
-    np.testing.assert_allclose(mean.position_world_m, p, atol=1e-9)
+    np.testing.assert_allclose(mean.position_world_m, p, atol=1e-4)
+
+
+def test_a_box_off_the_optical_axis_is_wider_and_the_range_allows_for_it():
+    # 20 degrees off the axis the body looks sqrt(1 + tan^2) = 6.4 % wider than at the centre
+    p = np.array([5.0, 5.0 * np.tan(np.deg2rad(20.0)), 1.2])
+    est = localize_geometric(_box_of(p), K=K, T_world_cam=T_WORLD_CAM, drone=DRONE)
+    assert est.depth_m == pytest.approx(5.0, abs=1e-3)
+    naive = localize_geometric(_box_of(p), K=K, T_world_cam=T_WORLD_CAM, drone=DRONE,
+                               params=LocalizeParams(oblique=False))
+    assert naive.depth_m == pytest.approx(5.0 * np.cos(np.deg2rad(20.0)), rel=1e-3)  # 6 % short
 
 
 def test_box_centre_below_the_tracked_origin_is_corrected():
     p = np.array([5.0, 0.7, 1.6])  # the tracked origin; the box's centre is 42 mm below it
     hanging = DroneSize(width_m=0.3, height_m=0.15, centre_up_m=-0.042)
     est = localize_geometric(_box_of(p - [0, 0, 0.042]), K=K, T_world_cam=T_WORLD_CAM, drone=hanging)
-    np.testing.assert_allclose(est.position_world_m, p, atol=1e-9)
-    np.testing.assert_allclose(transform_points(T_WORLD_CAM, est.position_cam_m)[0], p, atol=1e-9)
+    np.testing.assert_allclose(est.position_world_m, p, atol=1e-4)
+    np.testing.assert_allclose(transform_points(T_WORLD_CAM, est.position_cam_m)[0], p, atol=1e-4)
     plain = localize_geometric(_box_of(p - [0, 0, 0.042]), K=K, T_world_cam=T_WORLD_CAM, drone=DRONE)
-    assert plain.position_world_m[2] == pytest.approx(p[2] - 0.042)  # without it: too low
+    assert plain.position_world_m[2] == pytest.approx(p[2] - 0.042, abs=1e-4)  # without it: too low
 
 
 def test_motion_blur_is_taken_off_the_box():
@@ -62,10 +78,10 @@ def test_width_calibration_learns_the_apparent_width_from_lidar_sightings():
                                  params=LocalizeParams(lidar_surface_offset_m=0.0))
         cal.observe(est, K)
         cal.observe(localize_geometric(_box_of(p, seen), K=K, T_world_cam=T_WORLD_CAM, drone=DRONE), K)  # no lidar
-    assert cal.samples == 3 and cal.width_m == pytest.approx(0.36)
-    q = np.array([7.0, -0.4, 1.5])  # out of the plane: range from size with the learnt width is exact
+    assert cal.samples == 3 and cal.width_m == pytest.approx(0.36, rel=1e-4)  # seen off the axis, too
+    q = np.array([7.0, -0.4, 1.5])  # out of the plane: range from size with the learnt width is right
     est = localize_geometric(_box_of(q, seen), K=K, T_world_cam=T_WORLD_CAM, drone=DroneSize(cal.width_m, 0.15))
-    np.testing.assert_allclose(est.position_world_m, q, atol=1e-9)
+    np.testing.assert_allclose(est.position_world_m, q, atol=1e-3)
 
 
 def test_lidar_range_is_used_in_plane_and_ignored_off_the_ray():

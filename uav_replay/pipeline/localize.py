@@ -59,11 +59,17 @@ class LocalizeParams:
     :param lidar_surface_offset_m: the lidar sees the drone's near surface; its centre is this much
         further along the lidar ray (m).
     :param max_ray_miss_m: a lidar point further than this from the camera ray is not the drone.
+    :param oblique: range from size accounts for the box being off the optical axis: a body of
+        width ``W`` at depth ``z`` whose ray is ``x = (u - cx) / fx`` off the axis shows
+        ``w = fx * W * sqrt(1 + x^2) / z`` px, not ``fx * W / z`` (it is nearer than its depth says,
+        and the image stretches away from the centre). Without it the range comes out
+        ``1 - cos(angle)`` short: 3-4 % at 15 degrees off the axis.
     """
 
     size_from: str = "width"
     lidar_surface_offset_m: float = 0.05
     max_ray_miss_m: float = 0.5
+    oblique: bool = True
 
     def __post_init__(self) -> None:
         if self.size_from not in ("width", "height", "mean"):
@@ -131,7 +137,8 @@ def localize_geometric(box_xyxy_px: np.ndarray, *, K: np.ndarray, T_world_cam: n
             lidar_point_world_m = None
     if lidar_point_world_m is None:
         fx, fy = float(K[0][0]), float(K[1][1])
-        zw, zh = fx * drone.width_m / size[0], fy * drone.height_m / size[1]
+        kx, ky = _obliquity(ray) if params.oblique else (1.0, 1.0)
+        zw, zh = fx * drone.width_m * kx / size[0], fy * drone.height_m * ky / size[1]
         z = {"width": zw, "height": zh, "mean": (zw + zh) / 2}[params.size_from]
         p_cam = ray * z  # ray has z = 1
         src = "size"
@@ -141,6 +148,14 @@ def localize_geometric(box_xyxy_px: np.ndarray, *, K: np.ndarray, T_world_cam: n
         p_world = p_world - np.array([0.0, 0.0, drone.centre_up_m])
         p_cam = transform_points(invert_T(T), p_world)[0]
     return GeometricEstimate(p_world, p_cam, float(p_cam[2]), src, ray_unit, c, size, miss)
+
+
+def _obliquity(ray: np.ndarray) -> tuple[float, float]:
+    """``(sqrt(1 + x^2), sqrt(1 + y^2))`` of a ray ``(x, y, z)``: how much wider and taller than at
+    the image centre a body at the same depth looks there (the derivative of ``u = fx * X / Z``
+    across the line of sight)."""
+    x, y = float(ray[0] / ray[2]), float(ray[1] / ray[2])
+    return float(np.sqrt(1.0 + x * x)), float(np.sqrt(1.0 + y * y))
 
 
 def remove_motion_blur(box_xyxy_px: np.ndarray, velocity_px_s: np.ndarray, exposure_s: float) -> np.ndarray:
@@ -186,11 +201,16 @@ class WidthCalibration:
         self.params = params
         self._samples: deque[float] = deque(maxlen=params.window)
 
-    def observe(self, est: GeometricEstimate, K: np.ndarray) -> None:
-        """Record an in-plane estimate (``range_source == "lidar"``); others are ignored."""
+    def observe(self, est: GeometricEstimate, K: np.ndarray, *, oblique: bool = True) -> None:
+        """Record an in-plane estimate (``range_source == "lidar"``); others are ignored.
+
+        :param oblique: take the box's obliquity out (as :class:`LocalizeParams` ``oblique`` puts
+            it back in range from size), so the width holds wherever in the image it was seen.
+        """
         if est.range_source != SOURCE_LIDAR or not est.depth_m > 0:
             return
-        self._samples.append(est.depth_m * float(est.box_size_px[0]) / float(K[0][0]))
+        k = _obliquity(est.ray_cam)[0] if oblique else 1.0
+        self._samples.append(est.depth_m * float(est.box_size_px[0]) / (float(K[0][0]) * k))
 
     @property
     def samples(self) -> int:

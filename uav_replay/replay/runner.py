@@ -563,7 +563,7 @@ class Runner:
         est = localize_geometric(box, K=calib.K, T_world_cam=T_world_cam, drone=drone,
                                  lidar_point_world_m=lidar_pt, T_world_lidar=T_world_lidar, params=p.localize)
         if width_cal is not None:
-            width_cal.observe(est, calib.K)
+            width_cal.observe(est, calib.K, oblique=p.localize.oblique)
         out.estimate = est
         # The paper's method: calibrate at the first in-plane sighting, then scale by box width.
         cal = self.paper_calibration.get(out.camera)
