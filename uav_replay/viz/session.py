@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -91,15 +92,24 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
     from uav_replay.replay.config import check_params, load_config
     from uav_replay.replay.report import write_plots, write_report
     from uav_replay.replay.source import open_source
-    from uav_replay.viz import rrd
-    from uav_replay.viz.blueprint import review_blueprint
-    from uav_replay.viz.review import ReviewLogger
 
     config = load_config(config_path)
     t_wall = time.perf_counter()
     name = str(paths if isinstance(paths, (str, os.PathLike)) else ", ".join(map(str, paths)))
     with open_source(paths, contract=config.contract) as src:
-        check = check_recording(src, params=check_params(config), contract=config.contract, recording=name)
+        # The check's pass over the file (decompression, mostly off the GIL) runs while the
+        # Rerun SDK and the viewer layout are imported (~0.5 s).
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="uav-replay-check")
+        try:
+            checking = pool.submit(check_recording, src, params=check_params(config), contract=config.contract,
+                                   recording=name)
+            from uav_replay.viz import rrd
+            from uav_replay.viz.blueprint import review_blueprint
+            from uav_replay.viz.review import ReviewLogger
+
+            check = checking.result()
+        finally:
+            pool.shutdown(wait=True)  # an interrupt waits for the pass, which reads the still open file
         clock = clock_from_check(check, src, config)
         motion_report: dict[str, Any] = {}
         if motion:
