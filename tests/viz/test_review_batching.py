@@ -101,3 +101,29 @@ def test_clock_from_check_equals_a_second_pass(sim_recording) -> None:
                                                                                       "iphone"}
     for k in want.sensors:
         assert got.sensors[k] == want.sensors[k], k
+
+
+def test_image_blobs_round_trip_and_the_sink_is_waited_for(tmp_path) -> None:
+    path = tmp_path / "b.rrd"
+    rec = rrd.new_recording("test-blobs")
+    rec.save(path)
+    # 64 kB frames, a send every 4 rows, the sink waited for after 3 sends' worth of bytes
+    cols = rrd.Columns(rec, max_rows=4, max_pending_bytes=3 * 4 * 65536)
+    t0 = 1_700_000_000_000_000_000
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 256, 256 * 256, dtype=np.uint8) for _ in range(24)]
+    for i, px in enumerate(frames):
+        cols.set_time(t0 + i * 33_000_000, modality="thermal", frame=i)
+        data = memoryview(px.tobytes()).toreadonly() if i % 2 else px.tobytes()  # both kinds of buffer
+        rrd.log_mono_pixels(cols, "thermal", data, width_px=256, height_px=256)
+    cols.flush()
+    assert cols.sink_waits == 2  # after the 3rd and the 6th send: the backlog stays bounded
+    rec.flush()
+    del rec, cols
+    gc.collect()
+    times, values = readback.column(path, paths.image_path("thermal"), "Image:buffer")
+    assert times == [t0 + i * 33_000_000 for i in range(24)]
+    for got, want in zip(values, frames):
+        np.testing.assert_array_equal(np.asarray(got[0], np.uint8), want)
+    with pytest.raises(ValueError):
+        rrd.log_mono_pixels(rrd.Columns(rrd.new_recording("x")), "thermal", b"123", width_px=2, height_px=2)

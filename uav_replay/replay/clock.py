@@ -217,9 +217,9 @@ def fit_lower_envelope(x_ns: np.ndarray, y_ns: np.ndarray, *, x_ref_ns: float, w
 def _lower_hull(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Indices of the lower convex hull of ``(x, y)`` in increasing x (Andrew's monotone chain).
 
-    The chain runs on Python floats (~3 ms per 1000 points). Past :data:`_QHULL_ABOVE` points it
-    runs only over the qhull vertices when qhull succeeds: importing ``scipy.spatial`` costs 0.4 s,
-    which a recording of ordinary length should not pay at every start.
+    The chain runs on Python floats (~3 ms per 1000 points). Past :data:`_QHULL_ABOVE` points (a
+    VICON stream of 30 minutes) it runs only over the qhull vertices when qhull succeeds: importing
+    ``scipy.spatial`` costs 0.4 s and 25 MB, which a recording of ordinary length should not pay.
     """
     cand = np.arange(len(x))
     if len(x) > _QHULL_ABOVE:
@@ -246,7 +246,7 @@ def _lower_hull(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.asarray(hull, np.int64)
 
 
-_QHULL_ABOVE = 50_000
+_QHULL_ABOVE = 400_000
 
 
 def _slope_se(xs: np.ndarray, ys: np.ndarray, slope_s: float, b0: float, ax: float, *, window_s: float) -> float:

@@ -189,12 +189,21 @@ class Columns:
     Rows carry the ``time`` timeline and, when given, their camera's ``<camera>_frame`` index.
     At most ``max_rows`` rows or ``max_bytes`` of blobs are held (memory stays fixed);
     :meth:`flush` before the recording is closed.
+
+    The SDK encodes and writes on its own threads, and a fast replay (``--passthrough``) produces
+    faster than they write: once ``max_pending_bytes`` of blobs have been sent, the next
+    :meth:`flush` waits for the sink to catch up. Without that the backlog grew with the
+    recording's length (peak RSS 316 MB at 10 s, 402 MB at 300 s).
     """
 
-    def __init__(self, rec: rr.RecordingStream, *, max_rows: int = 4096, max_bytes: int = 16_000_000) -> None:
+    def __init__(self, rec: rr.RecordingStream, *, max_rows: int = 4096, max_bytes: int = 16_000_000,
+                 max_pending_bytes: int = 96_000_000) -> None:
         self.rec = rec
         self.max_rows = max_rows
         self.max_bytes = max_bytes
+        self.max_pending_bytes = max_pending_bytes
+        self.sink_waits = 0  # times flush() waited for the sink
+        self._pending = 0  # blob bytes sent since the sink last caught up
         self._rows: dict[tuple[str, type, str | None], _Rows] = {}
         self._n = 0
         self._bytes = 0
@@ -254,7 +263,12 @@ class Columns:
             self.rec.send_columns(path, indexes=indexes, columns=columns)
         self._rows.clear()
         self._n = 0
+        self._pending += self._bytes
         self._bytes = 0
+        if self._pending >= self.max_pending_bytes:
+            self.rec.flush()  # blocks until everything sent so far is in the sink's file
+            self._pending = 0
+            self.sink_waits += 1
 
 
 class _Rows:
