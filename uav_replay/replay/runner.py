@@ -492,9 +492,10 @@ class Runner:
         # Localization from the tracked box (the detection when the track is not confirmed yet).
         box = out.track.box_xyxy_px if out.track is not None and out.track.box_xyxy_px is not None \
             and out.detection_xyxy_px is not None else out.detection_xyxy_px
-        # A thermal detection cut by the frame's edge (the drone entering or leaving the view) is
-        # counted as a detection but not localized: range from its apparent size would be wrong.
-        cut = (b.camera == "thermal" and out.detection_xyxy_px is not None and calib is not None
+        # A detection cut by the frame's edge (the drone entering or leaving the view) is counted
+        # as a detection but not localized: range from its apparent size would be wrong (an RGB box
+        # cut by the edge put the drone 35 % too far on average, seed 60).
+        cut = (out.detection_xyxy_px is not None and calib is not None
                and _touches_frame_edge(out.detection_xyxy_px, width_px=calib.width, height_px=calib.height))
         if box is not None and calib is not None and T_world_rig is not None and not cut:
             t0 = time.perf_counter()
