@@ -108,3 +108,23 @@ def test_bias_linear_in_a_basis_is_absorbed():
     assert abs(constant.offset_ns / 1e6 - off_ms) > abs(with_basis.offset_ns / 1e6 - off_ms) + 1.0
     with pytest.raises(ValueError):
         estimate_motion_offset(st, meas, rt, _ref(ref_t), ref_basis=np.ones((3, 1)))
+
+
+def test_a_round_airframe_projects_to_the_same_centre_whatever_its_heading():
+    from scipy.spatial.transform import Rotation
+
+    K = np.array([[800.0, 0, 320], [0, 800.0, 256], [0, 0, 1]])
+    T_world_cam = make_T(np.array([[0.0, 0, 1], [-1, 0, 0], [0, -1, 0]]), [0.0, 0.0, 1.0])  # looking along +x
+    poses = []
+    for yaw in np.deg2rad([0.0, 20.0, 45.0, 70.0]):
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_euler("z", yaw).as_matrix()
+        T[:3, 3] = [4.0, 0.8, 1.3]
+        poses.append(T)
+    half = np.array([0.244, 0.244, 0.094])
+    cyl = project_box_centres_px(np.array(poses), half_extents_m=half, K=K, T_world_cam=T_world_cam, shape="cylinder")
+    box = project_box_centres_px(np.array(poses), half_extents_m=half, K=K, T_world_cam=T_world_cam)
+    assert np.ptp(cyl[:, 0]) < 0.3  # px: the heading does not move a round body's box centre
+    assert np.ptp(box[:, 0]) > 1.0  # a box's corners swing it by several px
+    with pytest.raises(ValueError):
+        project_box_centres_px(np.array(poses), half_extents_m=half, K=K, T_world_cam=T_world_cam, shape="sphere")

@@ -232,7 +232,8 @@ def project_points_px(points_world_m: np.ndarray, *, K: np.ndarray, T_world_cam:
 
 
 def project_box_centres_px(T_world_drone: np.ndarray, *, half_extents_m: np.ndarray, K: np.ndarray,
-                           T_world_cam: np.ndarray, centre_m: np.ndarray | None = None) -> np.ndarray:
+                           T_world_cam: np.ndarray, centre_m: np.ndarray | None = None,
+                           shape: str = "box") -> np.ndarray:
     """Centre of the image box around each drone pose's 3D box: what a detector's box centre sees.
 
     The projected body origin is off the detected box's centre by an amount that changes with the
@@ -242,13 +243,25 @@ def project_box_centres_px(T_world_drone: np.ndarray, *, half_extents_m: np.ndar
     :param T_world_drone: ``(N, 4, 4)`` drone poses. :param half_extents_m: ``(3,)`` half sizes
         along the drone's x, y, z, m. :param centre_m: ``(3,)`` the box's centre in the body frame
         (None: the origin).
-    :returns: ``(N, 2)`` ``[u, v]`` px; NaN where a corner is behind the camera.
+    :param shape: ``"box"`` (the 8 corners) or ``"cylinder"``: the body is round in plan (a
+        quadcopter's rotor tips), an ellipse of semi-axes ``half_extents_m[:2]`` at the top and the
+        bottom. A box's corners stick out 41 % past a round airframe when it turns 45 degrees, so its
+        projected centre swings with the heading; the RGB detector bounds the whole airframe, and
+        the cylinder took the RGB lag error from -5.1..-1.6 ms to -2.7..+0.2 ms (6 recordings).
+    :returns: ``(N, 2)`` ``[u, v]`` px; NaN where a point is behind the camera.
     """
     T = np.asarray(T_world_drone, np.float64).reshape(-1, 4, 4)
     h = np.asarray(half_extents_m, np.float64).reshape(3)
-    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], np.float64) * h
+    if shape == "box":
+        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], np.float64) * h
+    elif shape == "cylinder":
+        a = np.linspace(0.0, 2.0 * np.pi, 24, endpoint=False)
+        ring = np.column_stack([h[0] * np.cos(a), h[1] * np.sin(a)])
+        corners = np.concatenate([np.column_stack([ring, np.full(len(a), z)]) for z in (-h[2], h[2])])
+    else:
+        raise ValueError(f"expected shape 'box' or 'cylinder', found {shape!r}")
     if centre_m is not None:
         corners = corners + np.asarray(centre_m, np.float64).reshape(3)
     pw = np.einsum("nij,kj->nki", T[:, :3, :3], corners) + T[:, None, :3, 3]
-    uv = project_points_px(pw.reshape(-1, 3), K=K, T_world_cam=T_world_cam).reshape(len(T), 8, 2)
+    uv = project_points_px(pw.reshape(-1, 3), K=K, T_world_cam=T_world_cam).reshape(len(T), len(corners), 2)
     return (uv.min(axis=1) + uv.max(axis=1)) / 2

@@ -53,7 +53,8 @@ class CollectParams:
         to motor, diagonal) quadcopter, ``0.35 / (2 sqrt 2)`` m along x and y - the hottest points,
         which bound the thermal box - and half its 0.2 m height.
     :param rgb_half_extents_m: / :param rgb_box_centre_m: the box the RGB detector's box bounds
-        (half sizes, and its centre in the body frame), m.
+        (half sizes, and its centre in the body frame), m. :param rgb_shape: its shape in plan,
+        ``"cylinder"`` or ``"box"``.
     """
 
     thermal: ThermalParams = ThermalParams()
@@ -67,6 +68,8 @@ class CollectParams:
     # biased the RGB lag by about +7 ms (3 recordings).
     rgb_half_extents_m: tuple[float, float, float] = (0.244, 0.244, 0.094)
     rgb_box_centre_m: tuple[float, float, float] = (0.0, 0.0, -0.042)
+    # Round in plan (the rotor tips), not a box: see project_box_centres_px's ``shape``.
+    rgb_shape: str = "cylinder"
 
 
 @dataclass(slots=True)
@@ -192,13 +195,14 @@ def _detect(cam: str, rec, tracker: BoxTracker, dt_s: float, detector: Any, para
 
 
 def reference_tracks(tracks: Tracks, *, half_extents_m: tuple[float, float, float] = (0.124, 0.124, 0.1),
-                     boxes: Mapping[str, tuple[tuple[float, ...], tuple[float, ...]]] | None = None
-                     ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+                     boxes: Mapping[str, tuple[tuple[float, ...], tuple[float, ...]]] | None = None,
+                     shapes: Mapping[str, str] | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """The truth per measured sensor: ``(t_ns (M,), values (M, D))`` on the VICON clock.
 
     Cameras: centre of the image of the drone's box (px, :func:`project_box_centres_px`):
     ``boxes[camera] = (half extents, centre in the body frame)``, else ``half_extents_m`` around
-    the origin; lidar: the drone's origin in the lidar frame, ``[x, y]`` m.
+    the origin, shaped ``shapes[camera]`` (default ``"box"``); lidar: the drone's origin in the
+    lidar frame, ``[x, y]`` m.
     """
     if not tracks.truth_t_ns or tracks.T_world_rig is None:
         return {}
@@ -219,7 +223,8 @@ def reference_tracks(tracks: Tracks, *, half_extents_m: tuple[float, float, floa
         elif sensor in tracks.K:
             half, centre = (boxes or {}).get(sensor, (half_extents_m, (0.0, 0.0, 0.0)))
             uv = project_box_centres_px(Ts, half_extents_m=np.asarray(half), centre_m=np.asarray(centre),
-                                        K=tracks.K[sensor], T_world_cam=T_world_s)
+                                        K=tracks.K[sensor], T_world_cam=T_world_s,
+                                        shape=(shapes or {}).get(sensor, "box"))
             ok = np.isfinite(uv).all(axis=1)
             out[sensor] = (t[ok], uv[ok])
     return out
@@ -257,7 +262,8 @@ def motion_offsets(source, *, sensors: Iterable[str] = ("thermal", "lidar"), tru
     """
     tracks = collect_tracks(source, sensors=sensors, truth_boxes=truth_boxes, detector=detector, params=collect)
     refs = reference_tracks(tracks, half_extents_m=collect.drone_half_extents_m,
-                            boxes={"rgb": (collect.rgb_half_extents_m, collect.rgb_box_centre_m)})
+                            boxes={"rgb": (collect.rgb_half_extents_m, collect.rgb_box_centre_m)},
+                            shapes={"rgb": collect.rgb_shape})
     out: dict[str, MotionOffset] = {}
     for sensor in sensors:
         ref = refs.get(sensor)
