@@ -119,10 +119,9 @@ def test_lidar_bearing_recovers_the_offset_within_6_ms(lidar_recording):
     assert r.precision_ns < 3e6
 
 
-def test_lidar_precision_is_honest_on_a_short_flight(offset_recording):
-    # 2.5 s: the drone crosses the scan plane once or twice; whatever the estimate, its reported
-    # precision must not claim what a couple of passes cannot give (it gates the run's use of it)
+def test_lidar_gives_no_offset_from_a_flight_that_barely_reaches_its_plane(offset_recording):
+    # 2.5 s: the drone is in the scan plane in a handful of scans; no estimate rather than a guess
     with open_source(offset_recording) as src:
         r = motion_offsets(src, sensors=("lidar",))["lidar"]
-    if r.ok:
-        assert abs(r.offset_ns / 1e6 - (-20.0)) <= 3 * r.precision_ns / 1e6 or r.precision_ns > 5e6
+    assert not r.ok and r.samples < 10 and "at least 10 measurements" in r.reason
+    assert r.precision_ns == float("inf")

@@ -191,9 +191,9 @@ def estimate_motion_offset(meas_t_ns: np.ndarray, meas: np.ndarray, ref_t_ns: np
     # measures what that does to the offset (it was 10-100x the Gauss-Newton figure for a lidar
     # on 15 s); the precision reported is the larger of the two.
     blocks = _blocks(ti, gap_s=p.block_gap_s, max_s=p.block_s)
-    if blocks.max() + 1 >= 3:
-        g = int(blocks.max()) + 1
-        loo = [refine(o, ti[blocks != b], mi[blocks != b]) for b in range(g)]
+    n_blocks = int(blocks[-1]) + 1  # numbered in time order
+    if n_blocks >= 3:
+        loo = [refine(o, ti[blocks != b], mi[blocks != b]) for b in range(n_blocks)]
         loo = np.array([x for x in loo if x is not None])
         if len(loo) >= 3:
             jk = float(np.sqrt((len(loo) - 1) / len(loo) * np.sum((loo - loo.mean()) ** 2)))

@@ -32,7 +32,7 @@ import numpy as np
 
 from uav_replay.errors import ReplayError
 from uav_replay.replay.clock import (FIT_ROLES, REFERENCE_SENSOR, ClockFit, ClockOverride, ClockParams,
-                                     clock_from_samples, fit_clock, stamp_reader)
+                                     clock_from_samples, fit_clock, iter_stamps)
 from uav_replay.schemas.contract import DEFAULT_CONTRACT, Contract, Role
 
 PROBLEM_KINDS: tuple[str, ...] = ("rate", "gap", "drops", "duplicate", "backwards", "jitter", "latency",
@@ -214,19 +214,15 @@ def check_recording(source, *, params: CheckParams = CheckParams(), contract: Co
     :raises ReplayError: the source holds no message at all.
     """
     contract = contract or getattr(source, "contract", None) or DEFAULT_CONTRACT
-    from uav_replay.replay.decode import STAMP_HEAD_BYTES
-
-    stamp_ns_of = stamp_reader()
     logs: dict[str, array] = {}
     stamps: dict[str, array] = {}
-    for raw in source.iter_raw(None, start_ns, end_ns, payload_head=STAMP_HEAD_BYTES):
+    for raw, s in iter_stamps(source, None, start_ns, end_ns):
         topic = raw.topic
         lg = logs.get(topic)
         if lg is None:
             lg = logs[topic] = array("q")
             stamps[topic] = array("q")
         lg.append(raw.log_time_ns)
-        s = stamp_ns_of(raw)
         stamps[topic].append(-1 if s is None else s)
     if not logs:
         raise ReplayError(f"{recording or 'recording'}: expected messages, found none")

@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Mapping
+from typing import Any, Iterable, Iterator, Mapping
 
 import numpy as np
 
@@ -428,11 +428,14 @@ def clock_from_samples(samples: Mapping[str, tuple[np.ndarray, np.ndarray]], *, 
     return ClockModel(mode, fits, contract, t_ref_ns)
 
 
-def stamp_reader():
-    """``stamp_ns_of(raw) -> int | None`` from :mod:`uav_replay.replay.decode`."""
-    from uav_replay.replay.decode import stamp_ns_of
+def iter_stamps(source, topics: Iterable[str] | None = None, start_ns: int | None = None,
+                end_ns: int | None = None) -> Iterator[tuple[Any, int | None]]:
+    """``(raw message, header stamp ns or None)`` in log-time order, reading only the first
+    :data:`~uav_replay.replay.decode.STAMP_HEAD_BYTES` of each payload (no image is copied)."""
+    from uav_replay.replay.decode import STAMP_HEAD_BYTES, stamp_ns_of
 
-    return stamp_ns_of
+    for raw in source.iter_raw(topics, start_ns, end_ns, payload_head=STAMP_HEAD_BYTES):
+        yield raw, stamp_ns_of(raw)
 
 
 def estimate_clock(source, *, mode: TimeMode = TimeMode.CORRECTED, contract: Contract | None = None,
@@ -451,16 +454,12 @@ def estimate_clock(source, *, mode: TimeMode = TimeMode.CORRECTED, contract: Con
     if mode is not TimeMode.CORRECTED:
         return ClockModel(mode, {}, contract, int(t_ref_ns or 0))
     topics = fit_topics(contract)
-    from uav_replay.replay.decode import STAMP_HEAD_BYTES
-
-    stamp_ns_of = stamp_reader()
     logs: dict[str, list] = {}
     stamps: dict[str, list] = {}
     from array import array
 
     first = None
-    for raw in source.iter_raw(list(topics), start_ns, end_ns, payload_head=STAMP_HEAD_BYTES):
-        s = stamp_ns_of(raw)
+    for raw, s in iter_stamps(source, list(topics), start_ns, end_ns):
         if first is None:
             first = raw.log_time_ns
         if s is None:

@@ -452,7 +452,7 @@ class McapFile:
         ) or not any(b.is_chunk for b in self.index.blocks)
         self._damaged_blocks: set[int] = set()
         # Chunks whose CRC already matched in this process (offsets): ``run`` reads the file twice
-        # (the check's pass, then the replay), and the second CRC of a GB costs ~1.4 s for nothing.
+        # (the check's pass, then the replay), and a second CRC costs ~0.3 s per GB for nothing.
         self._verified_blocks: set[int] = set()
 
     # -- channels ---------------------------------------------------------------------------

@@ -192,8 +192,8 @@ class Columns:
 
     The SDK encodes and writes on its own threads, and a fast replay (``--passthrough``) produces
     faster than they write: once ``max_pending_bytes`` of blobs have been sent, the next
-    :meth:`flush` waits for the sink to catch up. Without that the backlog grew with the
-    recording's length (peak RSS 316 MB at 10 s, 402 MB at 300 s).
+    :meth:`flush` waits for the sink to catch up. Without that the backlog grows with the
+    recording's length (passthrough of the 60 s default recording peaked at 906 MB; 373 MB with it).
     """
 
     def __init__(self, rec: rr.RecordingStream, *, max_rows: int = 4096, max_bytes: int = 16_000_000,
