@@ -107,8 +107,8 @@ def test_image_blobs_round_trip_and_the_sink_is_waited_for(tmp_path) -> None:
     path = tmp_path / "b.rrd"
     rec = rrd.new_recording("test-blobs")
     rec.save(path)
-    # 64 kB frames, a send every 4 rows, the sink waited for after 3 sends' worth of bytes
-    cols = rrd.Columns(rec, max_rows=4, max_pending_bytes=3 * 4 * 65536)
+    # 64 kB frames, a send every 4 rows; a bound below one send's bytes: every send waits for the sink
+    cols = rrd.Columns(rec, max_rows=4, max_pending_bytes=65536)
     t0 = 1_700_000_000_000_000_000
     rng = np.random.default_rng(0)
     frames = [rng.integers(0, 256, 256 * 256, dtype=np.uint8) for _ in range(24)]
@@ -116,14 +116,24 @@ def test_image_blobs_round_trip_and_the_sink_is_waited_for(tmp_path) -> None:
         cols.set_time(t0 + i * 33_000_000, modality="thermal", frame=i)
         data = memoryview(px.tobytes()).toreadonly() if i % 2 else px.tobytes()  # both kinds of buffer
         rrd.log_mono_pixels(cols, "thermal", data, width_px=256, height_px=256)
-    cols.flush()
-    assert cols.sink_waits == 2  # after the 3rd and the 6th send: the backlog stays bounded
-    rec.flush()
-    del rec, cols
+        assert cols._watch.sent - cols._watch.written <= 65536  # the backlog stays bounded
+    cols.close()
+    assert cols.sink_waits == 6  # one per send of 4 rows
+    assert cols._watch.written == cols._watch.sent == 24 * 65536 and cols._watch._thread is None
+    # an image entity reaching max_bytes is sent alone, before max_rows
+    alone = rrd.Columns(rec, max_rows=1000, max_bytes=3 * 65536, max_pending_bytes=1 << 40)
+    for i in range(7):
+        alone.set_time(t0 + 10**10 + i, modality="thermal", frame=24 + i)
+        rrd.log_mono_pixels(alone, "thermal", frames[i].tobytes(), width_px=256, height_px=256)
+        rrd.log_scalar(alone, paths.latency_path("thermal"), 1.0)  # small rows stay buffered
+    assert alone._watch.sent == 6 * 65536 and alone.sink_waits == 0  # two sends of 3 frames; the 7th waits
+    alone.close()
+    assert alone._watch.sent == 7 * 65536
+    del rec, cols, alone
     gc.collect()
     times, values = readback.column(path, paths.image_path("thermal"), "Image:buffer")
-    assert times == [t0 + i * 33_000_000 for i in range(24)]
-    for got, want in zip(values, frames):
+    assert times == [t0 + i * 33_000_000 for i in range(24)] + [t0 + 10**10 + i for i in range(7)]
+    for got, want in zip(values, frames + frames[:7]):
         np.testing.assert_array_equal(np.asarray(got[0], np.uint8), want)
     with pytest.raises(ValueError):
         rrd.log_mono_pixels(rrd.Columns(rrd.new_recording("x")), "thermal", b"123", width_px=2, height_px=2)

@@ -164,11 +164,18 @@ class Decoders:
     per file, and the ``mcap`` decoder factories cache by schema id)."""
 
     def __init__(self) -> None:
-        from mcap_protobuf.decoder import DecoderFactory as ProtobufFactory
         from mcap_ros2.decoder import DecoderFactory as Ros2Factory
 
         self._ros2 = Ros2Factory()
-        self._protobuf = ProtobufFactory()
+        self._protobuf_factory = None  # imported on the first protobuf channel (google.protobuf: ~0.14 s)
+
+    @property
+    def _protobuf(self):
+        if self._protobuf_factory is None:
+            from mcap_protobuf.decoder import DecoderFactory as ProtobufFactory
+
+            self._protobuf_factory = ProtobufFactory()
+        return self._protobuf_factory
 
     def decoder_for(self, schema: Schema | None, message_encoding: str) -> Callable[[bytes], Record | None] | None:
         """A function ``bytes -> Record | None`` for one channel.

@@ -113,20 +113,22 @@ def _legend(ax, **kw) -> None:
 
 
 def _plots(data: ReportData, out_dir: Path) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     written: list[Path] = []
-    colours = {"rgb": "tab:green", "thermal": "tab:orange", "fused": "tab:blue"}
     tt = np.asarray(data.truth_t_s)
     tm = np.asarray(data.truth_m).reshape(-1, 3)
     if len(tt) or any(len(s.arrays()[0]) for s in data.series.values()):  # none in --passthrough
-        written += _position_plots(data, out_dir, plt, colours, tt, tm)
+        written += _position_plots(data, out_dir, tt, tm)
     if data.check_series:
-        written.append(_check_timing_plot(data, out_dir, plt))
+        written.append(write_check_plot(data.check_series, out_dir))
     return written
+
+
+def _figure(**kw):
+    """A figure outside pyplot's global state (``matplotlib.figure.Figure`` draws with Agg when
+    saved): nothing to close, no backend to choose, and safe beside a caller's own pyplot figures."""
+    from matplotlib.figure import Figure
+
+    return Figure(**kw)
 
 
 def _envelope(t: np.ndarray, y: np.ndarray, max_points: int = 1500) -> tuple[np.ndarray, np.ndarray]:
@@ -152,10 +154,15 @@ def _envelope(t: np.ndarray, y: np.ndarray, max_points: int = 1500) -> tuple[np.
     return t[idx], y[idx]
 
 
-def _position_plots(data: ReportData, out_dir: Path, plt, colours, tt, tm) -> list[Path]:
+_COLOURS = {"rgb": "tab:green", "thermal": "tab:orange", "fused": "tab:blue"}
+
+
+def _position_plots(data: ReportData, out_dir: Path, tt: np.ndarray, tm: np.ndarray) -> list[Path]:
     """Position per axis vs truth (the paper's Fig. 7), the 3D trajectory, error over time."""
+    colours = _COLOURS
     written: list[Path] = []
-    fig, axes = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
+    fig = _figure(figsize=(10, 7.5))
+    axes = fig.subplots(3, 1, sharex=True)
     for i, ax_name in enumerate("xyz"):
         ax = axes[i]
         if len(tt):
@@ -172,9 +179,8 @@ def _position_plots(data: ReportData, out_dir: Path, plt, colours, tt, tm) -> li
     fig.tight_layout()
     written.append(out_dir / "position_xyz.png")
     fig.savefig(written[-1], dpi=110)
-    plt.close(fig)
 
-    fig = plt.figure(figsize=(8, 6.5))
+    fig = _figure(figsize=(8, 6.5))
     ax = fig.add_subplot(projection="3d")
     if len(tm):
         ax.plot(tm[:, 0], tm[:, 1], tm[:, 2], "k-", lw=1, label="VICON truth")
@@ -190,9 +196,9 @@ def _position_plots(data: ReportData, out_dir: Path, plt, colours, tt, tm) -> li
     fig.tight_layout()
     written.append(out_dir / "trajectory_3d.png")
     fig.savefig(written[-1], dpi=110)
-    plt.close(fig)
 
-    fig, axes = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
+    fig = _figure(figsize=(10, 7))
+    axes = fig.subplots(3, 1, sharex=True)
     for i, ax_name in enumerate("xyz"):
         for name, s in data.series.items():
             t, e, tr = s.arrays()
@@ -206,25 +212,29 @@ def _position_plots(data: ReportData, out_dir: Path, plt, colours, tt, tm) -> li
     fig.tight_layout()
     written.append(out_dir / "error_time.png")
     fig.savefig(written[-1], dpi=110)
-    plt.close(fig)
 
     return written
 
 
-def _check_timing_plot(data: ReportData, out_dir: Path, plt) -> Path:
-    """Per topic: inter-arrival interval and log_time - stamp over time (the check's timing).
+def write_check_plot(check_series: dict[str, dict[str, np.ndarray]], out_dir: str | Path) -> Path:
+    """``check_timing.png``: per topic, inter-arrival interval and log_time - stamp over time.
+
+    :param check_series: topic -> ``{"t_s", "interval_ms", "latency_ms"}`` (see ``ReportData``).
 
     Margins are fixed rather than found by ``tight_layout``, and each axis has three y ticks: with
     two dozen axes those two took over half of the plot's 2.2 s.
     """
     from matplotlib.ticker import MaxNLocator
 
-    n = len(data.check_series)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    n = len(check_series)
     height_in = 1.8 * n + 1
-    fig, axes = plt.subplots(n, 2, figsize=(12, height_in), squeeze=False, sharex=True)
+    fig = _figure(figsize=(12, height_in))
+    axes = fig.subplots(n, 2, squeeze=False, sharex=True)
     fig.subplots_adjust(left=0.15, right=0.98, top=1 - 0.45 / height_in, bottom=0.45 / height_in,
                         hspace=0.3, wspace=0.15)
-    for row, (topic, s) in enumerate(sorted(data.check_series.items())):
+    for row, (topic, s) in enumerate(sorted(check_series.items())):
         t = np.asarray(s.get("t_s", []))
         if len(t) > 1:
             axes[row, 0].plot(*_envelope(t[1:], np.asarray(s.get("interval_ms", np.diff(t) * 1000))[-len(t) + 1:]),
@@ -243,7 +253,6 @@ def _check_timing_plot(data: ReportData, out_dir: Path, plt) -> Path:
         axes[-1, c].set_xlabel("time (s)", fontsize=8)
     path = out_dir / "check_timing.png"
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return path
 
 

@@ -165,7 +165,7 @@ class ReviewLogger:
 
     def finish(self) -> None:
         """Buffered scalars, then whole trajectories as static line strips (truth and each estimate)."""
-        self.cols.flush()
+        self.cols.close()
         rrd.log_trajectory(self.rec, paths.VICON_TRAJECTORY, np.array(self.truth_track), source="truth")
         for source, pts in self.tracks.items():
             rrd.log_trajectory(self.rec, paths.estimate_trajectory_path(source), np.array(pts), source=source)

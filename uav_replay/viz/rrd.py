@@ -7,6 +7,7 @@ boxes, points and scalars are logged at the time set by :func:`set_frame_time`.
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 from typing import Sequence
 
@@ -187,26 +188,30 @@ class Columns:
     Usage mirrors the SDK: :meth:`set_time`, then :meth:`add` (one instance a row: images,
     scalars) or :meth:`add_instances` (boxes, points: any number a row, zero = none shown).
     Rows carry the ``time`` timeline and, when given, their camera's ``<camera>_frame`` index.
-    At most ``max_rows`` rows or ``max_bytes`` of blobs are held (memory stays fixed);
-    :meth:`flush` before the recording is closed.
+    At most ``max_rows`` rows are held, and ``max_bytes`` of blobs per entity: an image entity
+    that reaches it is sent alone (memory stays fixed); :meth:`close` before the recording is closed.
+
+    Why 4 MB: the SDK's file sink spent 3.7 CPU-s per GB of JPEG in 16 MB chunks against 1.2 in
+    4 MB ones (``rerun-sdk`` 0.41 here; 2-3 MB are as good, 1 MB costs more calls), and in a 300 s
+    thermal run the larger chunks' allocations grew the peak RSS: 1.26x the 10 s run's, 1.09x
+    with 4 MB chunks.
 
     The SDK encodes and writes on its own threads, and a fast replay (``--passthrough``) produces
-    faster than they write: once ``max_pending_bytes`` of blobs have been sent, the next
-    :meth:`flush` waits for the sink to catch up. Without that the backlog grows with the
-    recording's length (passthrough of the 60 s default recording peaked at 906 MB; 373 MB with it).
+    faster than they write: a send that leaves more than ``max_pending_bytes`` of blobs unwritten
+    waits (:class:`_SinkWatch`). Without that the backlog grows with the recording's length
+    (passthrough of the 60 s default recording peaked at 906 MB; ~420 MB with it).
     """
 
-    def __init__(self, rec: rr.RecordingStream, *, max_rows: int = 4096, max_bytes: int = 16_000_000,
+    def __init__(self, rec: rr.RecordingStream, *, max_rows: int = 4096, max_bytes: int = 4_000_000,
                  max_pending_bytes: int = 96_000_000) -> None:
         self.rec = rec
         self.max_rows = max_rows
         self.max_bytes = max_bytes
         self.max_pending_bytes = max_pending_bytes
-        self.sink_waits = 0  # times flush() waited for the sink
-        self._pending = 0  # blob bytes sent since the sink last caught up
+        self.sink_waits = 0  # times a send waited for the sink
+        self._watch = _SinkWatch(rec)
         self._rows: dict[tuple[str, type, str | None], _Rows] = {}
         self._n = 0
-        self._bytes = 0
         self._t_ns = 0
         self._modality: str | None = None
         self._frame: int | None = None
@@ -239,43 +244,116 @@ class Columns:
         for name, value in components.items():
             rows.values.setdefault(name, []).append(value)
             if isinstance(value, _BUFFERS):
-                self._bytes += memoryview(value).nbytes
+                rows.nbytes += memoryview(value).nbytes
         self._n += 1
-        if self._n >= self.max_rows or self._bytes >= self.max_bytes:
+        if rows.nbytes >= self.max_bytes:  # an image entity: send its chunk alone
+            self._send(key, rows)
+            self._rows[key] = _Rows(rows.names)
+            self._n -= len(rows.t_ns)
+            self._sent(rows.nbytes)
+        elif self._n >= self.max_rows:
             self.flush()
 
     def flush(self) -> None:
         """Send every buffered row (one ``send_columns`` per entity, archetype and camera)."""
-        for (path, archetype, modality), rows in self._rows.items():
-            if not rows.t_ns:
-                continue
-            stamps = np.asarray(rows.t_ns, np.int64).astype("datetime64[ns]")
-            indexes = [rr.TimeColumn(paths.TIMELINE_TIME, timestamp=stamps)]
-            if modality is not None:
-                timeline = paths.TIMELINE_RGB_FRAME if modality == "rgb" else paths.TIMELINE_THERMAL_FRAME
-                indexes.append(rr.TimeColumn(timeline, sequence=np.asarray(rows.frames, np.int64)))
-            if rows.lengths[0] is None:  # one instance a row
-                columns = archetype.columns(**{name: _blob_column(vals) if isinstance(vals[0], _BUFFERS) else vals
-                                               for name, vals in rows.values.items()})
-            else:
-                columns = archetype.columns(**{name: _concat(vals) for name, vals in rows.values.items()})
-                columns = columns.partition(rows.lengths)
-            self.rec.send_columns(path, indexes=indexes, columns=columns)
+        nbytes = 0
+        for key, rows in self._rows.items():
+            if rows.t_ns:
+                self._send(key, rows)
+                nbytes += rows.nbytes
         self._rows.clear()
         self._n = 0
-        self._pending += self._bytes
-        self._bytes = 0
-        if self._pending >= self.max_pending_bytes:
-            self.rec.flush()  # blocks until everything sent so far is in the sink's file
-            self._pending = 0
+        self._sent(nbytes)
+
+    def close(self) -> None:
+        """:meth:`flush`, then wait until nothing of this object holds the recording any more
+        (the file sink finishes the ``.rrd`` when the last reference to it goes)."""
+        self.flush()
+        self._watch.join()
+
+    def _sent(self, nbytes: int) -> None:
+        if nbytes and self._watch.add(nbytes, self.max_pending_bytes):
             self.sink_waits += 1
+
+    def _send(self, key: tuple[str, type, str | None], rows: "_Rows") -> None:
+        path, archetype, modality = key
+        stamps = np.asarray(rows.t_ns, np.int64).astype("datetime64[ns]")
+        indexes = [rr.TimeColumn(paths.TIMELINE_TIME, timestamp=stamps)]
+        if modality is not None:
+            timeline = paths.TIMELINE_RGB_FRAME if modality == "rgb" else paths.TIMELINE_THERMAL_FRAME
+            indexes.append(rr.TimeColumn(timeline, sequence=np.asarray(rows.frames, np.int64)))
+        if rows.lengths[0] is None:  # one instance a row
+            columns = archetype.columns(**{name: _blob_column(vals) if isinstance(vals[0], _BUFFERS) else vals
+                                           for name, vals in rows.values.items()})
+        else:
+            columns = archetype.columns(**{name: _concat(vals) for name, vals in rows.values.items()})
+            columns = columns.partition(rows.lengths)
+        self.rec.send_columns(path, indexes=indexes, columns=columns)
+
+
+class _SinkWatch:
+    """Bounds the SDK's backlog without draining it.
+
+    A thread calls ``rec.flush()`` over and over while bytes are unconfirmed; each return proves
+    that everything sent before that call is written. A sender waits only while more than the
+    bound is unconfirmed, so the sink never runs dry. (Waiting in the sender with ``rec.flush()``
+    itself drained the pipeline at every wait: the main thread idled while the sink finished,
+    ~1 s of the 60 s recording's passthrough.) The thread ends when it has caught up, so it holds
+    the recording only while there is something to confirm.
+    """
+
+    def __init__(self, rec: rr.RecordingStream) -> None:
+        self._rec = rec
+        self._cv = threading.Condition()
+        self.sent = 0  # blob bytes handed to the SDK
+        self.written = 0  # of which confirmed written
+        self._thread: threading.Thread | None = None
+
+    def add(self, nbytes: int, max_pending: int) -> bool:
+        """Count ``nbytes`` just sent; wait while more than ``max_pending`` are unconfirmed.
+
+        :returns: whether it waited.
+        """
+        with self._cv:
+            self.sent += nbytes
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="uav-replay-sink-watch", daemon=True)
+                self._thread.start()
+            waited = False
+            while self.sent - self.written > max_pending:
+                waited = True
+                self._cv.wait()
+            return waited
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                mark = self.sent
+                if mark == self.written:
+                    self._thread = None
+                    return
+            try:
+                self._rec.flush()  # the GIL is released while it waits
+            except Exception:  # noqa: BLE001 - the SDK reports its sink's errors; a sender must not wait forever
+                pass
+            with self._cv:
+                self.written = mark
+                self._cv.notify_all()
+
+    def join(self) -> None:
+        """Wait until the thread has confirmed everything and let go of the recording."""
+        with self._cv:
+            t = self._thread
+        if t is not None:
+            t.join()
 
 
 class _Rows:
-    __slots__ = ("names", "t_ns", "frames", "lengths", "values")
+    __slots__ = ("names", "t_ns", "frames", "lengths", "values", "nbytes")
 
     def __init__(self, names: set[str]) -> None:
         self.names = names
+        self.nbytes = 0  # blob bytes held
         self.t_ns: list[int] = []
         self.frames: list[int] = []
         self.lengths: list[int | None] = []
