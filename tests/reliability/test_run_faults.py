@@ -35,8 +35,10 @@ def test_signal_mid_run_leaves_a_valid_rrd_and_report(tmp_path, env, sig) -> Non
     rec = write_base(tmp_path / "long.mcap", duration_s=4.0, chunk_size=256 * 1024)
     out = tmp_path / "long.rrd"
     partial = out.with_name(out.name + ".partial")
-    proc = subprocess.Popen([sys.executable, "-m", "uav_replay.cli.main", "run", str(rec), "-o", str(out), *RUN_OPTS],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    # paced in real time (4 s): unpaced, the run can end within the wait below, and then the signal
+    # lands in the interpreter's shutdown instead of mid-run
+    proc = subprocess.Popen([sys.executable, "-m", "uav_replay.cli.main", "run", str(rec), "-o", str(out), *RUN_OPTS,
+                             "--rate", "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     deadline = time.monotonic() + 90
     while not (partial.exists() and partial.stat().st_size > 0) and proc.poll() is None:
         assert time.monotonic() < deadline, "run never started writing"

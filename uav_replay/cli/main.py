@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    signal.signal(signal.SIGTERM, _sigterm)
+    previous = signal.signal(signal.SIGTERM, _sigterm)
     try:
         return int(args.func(args) or 0)
     except UavReplayError as e:
@@ -80,6 +80,8 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INTERRUPTED
     except BrokenPipeError:
         return 0
+    finally:  # a SIGTERM after the work is done must not become a KeyboardInterrupt in the shutdown
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":
