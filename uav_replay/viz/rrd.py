@@ -193,8 +193,8 @@ class Columns:
 
     Why 4 MB: the SDK's file sink spent 3.7 CPU-s per GB of JPEG in 16 MB chunks against 1.2 in
     4 MB ones (``rerun-sdk`` 0.41 here; 2-3 MB are as good, 1 MB costs more calls), and in a 300 s
-    thermal run the larger chunks' allocations grew the peak RSS: 1.26x the 10 s run's, 1.09x
-    with 4 MB chunks.
+    thermal run the larger chunks' allocations grew the peak RSS: 1.26x the 10 s run's, 1.06x
+    with 4 MB ones (``benchmarks/bench_run.py``).
 
     The SDK encodes and writes on its own threads, and a fast replay (``--passthrough``) produces
     faster than they write: a send that leaves more than ``max_pending_bytes`` of blobs unwritten
