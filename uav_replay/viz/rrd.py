@@ -191,8 +191,8 @@ class Columns:
     At most ``max_rows`` rows are held, and ``max_bytes`` of blobs per entity: an image entity
     that reaches it is sent alone (memory stays fixed); :meth:`close` before the recording is closed.
 
-    Why 4 MB: the SDK's file sink spent 3.7 CPU-s per GB of JPEG in 16 MB chunks against 1.2 in
-    4 MB ones (``rerun-sdk`` 0.41 here; 2-3 MB are as good, 1 MB costs more calls), and in a 300 s
+    Why 4 MB: the SDK's file sink spent 5.0 CPU-s per GB of JPEG in 16 MB chunks against 2.1 in
+    4 MB ones (1.7 in 2 MB, 2.1 in 1 MB; ``rerun-sdk`` 0.41, ``benchmarks/bench_sink.py``), and in a 300 s
     thermal run the larger chunks' allocations grew the peak RSS: 1.26x the 10 s run's, 1.06x
     with 4 MB ones (``benchmarks/bench_run.py``).
 
