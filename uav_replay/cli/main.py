@@ -81,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:
         return 0
     finally:  # a SIGTERM after the work is done must not become a KeyboardInterrupt in the shutdown
-        signal.signal(signal.SIGTERM, previous)
+        if previous is not None:  # None: the previous handler was not installed from Python
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":
