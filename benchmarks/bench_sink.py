@@ -73,9 +73,10 @@ def main() -> int:
         print(f"chunks of {s:>4} MB: wall {med['wall_s']:.2f} s  cpu {med['cpu_s']:.2f} s  "
               f"({result['chunks'][s]['cpu_s_per_gb']:.2f} CPU-s per GB)", flush=True)
     result["max_rss_children_mb"] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(json.dumps(result, indent=1))
-    print(f"wrote {a.out}")
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1) + "\n")
+    print(f"wrote {out}")
     return 0
 
 
