@@ -164,7 +164,10 @@ class ReviewLogger:
             rrd.log_text(self.rec, f"[{p.get('kind')}] {p.get('topic')}: {p.get('message')}", level=level)
 
     def finish(self) -> None:
-        """Buffered scalars, then whole trajectories as static line strips (truth and each estimate)."""
+        """Buffered rows, then whole trajectories as static line strips (truth and each estimate).
+
+        Returns once the sink has confirmed every row (``Columns.close``): the recording may then
+        be dropped, which finishes its ``.rrd``."""
         self.cols.close()
         rrd.log_trajectory(self.rec, paths.VICON_TRAJECTORY, np.array(self.truth_track), source="truth")
         for source, pts in self.tracks.items():

@@ -167,13 +167,14 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
             interrupted = True
         finally:
             bar.close()
-        logger.finish()
         plots: dict[str, Path] = {}
         if outputs.report_dir is not None:
             # The sink encodes and writes on its own threads, seconds behind a fast replay such as
-            # --passthrough: drawing the plots before waiting for it overlaps the two.
+            # --passthrough: drawing the plots before the logger's finish (which waits for the
+            # sink to confirm everything) overlaps the two.
             runner.report.check_series = _check_series(check)
             plots = write_plots(runner.report, outputs.report_dir)
+        logger.finish()
         rec.flush()
         warnings = list(src.warnings)
         summary = runner.summary(recording=name, check={"passed": check.passed,
