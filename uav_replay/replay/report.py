@@ -119,7 +119,7 @@ def _plots(data: ReportData, out_dir: Path) -> list[Path]:
     if len(tt) or any(len(s.arrays()[0]) for s in data.series.values()):  # none in --passthrough
         written += _position_plots(data, out_dir, tt, tm)
     if data.check_series:
-        written.append(write_check_plot(data.check_series, out_dir))
+        written.append(_check_timing_plot(data.check_series, out_dir))
     return written
 
 
@@ -159,7 +159,6 @@ _COLOURS = {"rgb": "tab:green", "thermal": "tab:orange", "fused": "tab:blue"}
 
 def _position_plots(data: ReportData, out_dir: Path, tt: np.ndarray, tm: np.ndarray) -> list[Path]:
     """Position per axis vs truth (the paper's Fig. 7), the 3D trajectory, error over time."""
-    colours = _COLOURS
     written: list[Path] = []
     fig = _figure(figsize=(10, 7.5))
     axes = fig.subplots(3, 1, sharex=True)
@@ -170,7 +169,7 @@ def _position_plots(data: ReportData, out_dir: Path, tt: np.ndarray, tm: np.ndar
         for name, s in data.series.items():
             t, e, _ = s.arrays()
             if len(t):
-                ax.plot(t, e[:, i], ".", ms=2, color=colours.get(name), label=name)
+                ax.plot(t, e[:, i], ".", ms=2, color=_COLOURS.get(name), label=name)
         ax.set_ylabel(f"{ax_name} (m)")
         ax.grid(alpha=0.3)
     _legend(axes[0], loc="upper right", ncols=4, fontsize=8)
@@ -187,7 +186,7 @@ def _position_plots(data: ReportData, out_dir: Path, tt: np.ndarray, tm: np.ndar
     for name, s in data.series.items():
         _, e, _ = s.arrays()
         if len(e):
-            ax.scatter(e[:, 0], e[:, 1], e[:, 2], s=2, color=colours.get(name), label=name)
+            ax.scatter(e[:, 0], e[:, 1], e[:, 2], s=2, color=_COLOURS.get(name), label=name)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
@@ -203,7 +202,7 @@ def _position_plots(data: ReportData, out_dir: Path, tt: np.ndarray, tm: np.ndar
         for name, s in data.series.items():
             t, e, tr = s.arrays()
             if len(t):
-                axes[i].plot(t, 1000 * (e[:, i] - tr[:, i]), ".", ms=2, color=colours.get(name), label=name)
+                axes[i].plot(t, 1000 * (e[:, i] - tr[:, i]), ".", ms=2, color=_COLOURS.get(name), label=name)
         axes[i].set_ylabel(f"error {ax_name} (mm)")
         axes[i].grid(alpha=0.3)
     _legend(axes[0], loc="upper right", ncols=3, fontsize=8)
@@ -216,7 +215,7 @@ def _position_plots(data: ReportData, out_dir: Path, tt: np.ndarray, tm: np.ndar
     return written
 
 
-def write_check_plot(check_series: dict[str, dict[str, np.ndarray]], out_dir: str | Path) -> Path:
+def _check_timing_plot(check_series: dict[str, dict[str, np.ndarray]], out_dir: Path) -> Path:
     """``check_timing.png``: per topic, inter-arrival interval and log_time - stamp over time.
 
     :param check_series: topic -> ``{"t_s", "interval_ms", "latency_ms"}`` (see ``ReportData``).
@@ -226,8 +225,6 @@ def write_check_plot(check_series: dict[str, dict[str, np.ndarray]], out_dir: st
     """
     from matplotlib.ticker import MaxNLocator
 
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     n = len(check_series)
     height_in = 1.8 * n + 1
     fig = _figure(figsize=(12, height_in))
