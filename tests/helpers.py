@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
 from pathlib import Path
 from typing import Iterable
 
@@ -9,7 +11,31 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED_DATA = REPO.parent / "shared" / "data"
+
+
+def _shared_data() -> Path:
+    """The real reference data (``../shared/data``), read in place.
+
+    ``UAV_REPLAY_SHARED_DATA`` names it explicitly; else the folder beside this checkout; else,
+    for a clone of a local checkout (``git clone . "$(mktemp -d)"``, as CI does), the folder beside
+    the checkout it was cloned from. Without this a clone under /tmp skipped the 8 tests on real data.
+    """
+    if os.environ.get("UAV_REPLAY_SHARED_DATA"):
+        return Path(os.environ["UAV_REPLAY_SHARED_DATA"])
+    beside = REPO.parent / "shared" / "data"
+    if beside.is_dir():
+        return beside
+    try:
+        origin = subprocess.run(["git", "-C", str(REPO), "config", "--get", "remote.origin.url"],
+                                capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        origin = ""
+    if origin and Path(origin).is_dir():
+        return Path(origin).resolve().parent / "shared" / "data"
+    return beside
+
+
+SHARED_DATA = _shared_data()
 
 
 def copy_without(src: Path, dst: Path, *, drop_topics: Iterable[str] = (), rename: dict[str, str] | None = None) -> Path:

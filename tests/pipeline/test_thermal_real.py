@@ -6,11 +6,12 @@ import cv2
 import numpy as np
 import pytest
 
+from tests.helpers import SHARED_DATA
 from uav_replay.geometry import box_iou_xyxy
 from uav_replay.pipeline.thermal import ThermalParams, detect_thermal, roi_around_box
 from uav_replay.pipeline.track import BoxTracker, TrackerInput, TrackerParams, z_to_box
 
-DATA = Path(__file__).resolve().parents[2].parent / "shared/data/antiuav-thermal"
+DATA = SHARED_DATA / "antiuav-thermal"
 # The overlay's fixed place on these frames: two text lines and the top ruler (y < 95 px).
 OVERLAY_Y_MAX_PX = 95
 # The frames are every 25th frame of one sequence (about 1 s apart) in four runs.

@@ -12,9 +12,10 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+from tests.helpers import SHARED_DATA
 from uav_replay.replay.source import open_source
 
-DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "mcap-conformance"
+DATA = SHARED_DATA / "mcap-conformance"
 FILES = sorted(DATA.rglob("*.mcap")) if DATA.is_dir() else []
 
 pytestmark = pytest.mark.skipif(not FILES, reason=f"MCAP conformance suite not found at {DATA}")
