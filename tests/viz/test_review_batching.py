@@ -126,7 +126,7 @@ def test_image_blobs_round_trip_and_the_sink_is_waited_for(tmp_path) -> None:
         alone.set_time(t0 + 10**10 + i, modality="thermal", frame=24 + i)
         rrd.log_mono_pixels(alone, "thermal", frames[i].tobytes(), width_px=256, height_px=256)
         rrd.log_scalar(alone, paths.latency_path("thermal"), 1.0)  # small rows stay buffered
-    assert alone._watch.sent == 6 * 65536 and alone.sink_waits == 0  # two sends of 3 frames; the 7th waits
+    assert alone._watch.sent == 6 * 65536 and alone.sink_waits == 0  # two sends of 3 frames; the 7th is held
     alone.close()
     assert alone._watch.sent == 7 * 65536
     del rec, cols, alone
