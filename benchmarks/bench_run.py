@@ -8,7 +8,9 @@ image bytes, and peak RSS against recording length.
 ``realtime_factor`` is recording seconds / wall seconds of the whole ``run`` process (start-up,
 check, clock fit, replay, .rrd, report and its PNG plots), what a user waits for;
 ``realtime_factor_replay`` leaves out the process start-up and the report (``report.json``'s own
-figure). ``peak_rss_mb`` of each mode is that process's own peak (``wait4``). The RGB mode needs
+figure). Every run is cold (``UAV_REPLAY_CACHE=off``: the check reads every stamp of the
+recording, as on its first run); ``passthrough_warm`` is a later run of the same recording, its
+stamps from the cache. ``peak_rss_mb`` of each mode is that process's own peak (``wait4``). The RGB mode needs
 detector weights: ``--weights`` (default: the shipped file, else the RGB mode is skipped).
 
 Writes ``benchmarks/results/run.json``. Recordings are simulated under ``/tmp`` on first use
@@ -104,7 +106,11 @@ def main() -> int:
     a = ap.parse_args()
     work = Path(a.workdir)
     work.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ, HOME=tempfile.mkdtemp(), MPLBACKEND="Agg")
+    # Every row reads the recording cold (no stamp cache: each run pays the check's pass), as the
+    # first run of a recording does; the passthrough pairs also time a second, warm run.
+    env = dict(os.environ, HOME=tempfile.mkdtemp(), MPLBACKEND="Agg", UAV_REPLAY_CACHE="off")
+    warm_env = dict(env, UAV_REPLAY_CACHE=tempfile.mkdtemp(prefix="uav_replay_bench_cache_"))
+    os.environ["UAV_REPLAY_CACHE"] = "off"  # the in-process runs below (sink share), too
     rec = work / f"default_{int(a.duration)}s.mcap"
     simulate(rec, a.duration, seed=60, small=False)
     size = rec.stat().st_size
@@ -112,11 +118,11 @@ def main() -> int:
     result: dict = {"recording": str(rec), "duration_s": a.duration, "size_mb": size / 1e6,
                     "image_mb": img_bytes / 1e6, "loadavg_start": os.getloadavg(), "cpus": os.cpu_count(), "modes": {}}
 
-    def run_mode(name: str, extra: list[str]) -> dict:
+    def run_mode(name: str, extra: list[str], run_env: dict[str, str] = env) -> dict:
         out = work / f"{name}.rrd"
         out.unlink(missing_ok=True)  # every timed command writes a new file (replacing one costs its flush)
         t = timed(CLI + ["run", str(rec), "-o", str(out), "--force", "--no-progress",
-                         "--report", str(work / f"{name}_report")] + extra, env)
+                         "--report", str(work / f"{name}_report")] + extra, run_env)
         rep = json.loads((work / f"{name}_report" / "report.json").read_text())
         stages = rep.get("stages", {})
         d = {"wall_s": t["wall_s"], "cpu_s": t["cpu_s"], "realtime_factor": a.duration / t["wall_s"],
@@ -174,25 +180,33 @@ def main() -> int:
         print(f"{key}: sink share of wall time ({'+'.join(params.cameras)}): "
               f"{result[key]['share_of_wall']:.3f}", flush=True)
     # The Rust converter on the same file, same run, alternating with passthrough (the machine is
-    # shared: each pair runs seconds apart, and the ratio reported is the median of the pairs).
+    # shared: each triple runs seconds apart, and the ratios reported are the medians). Cold: the
+    # recording's first run (the check reads every stamp); warm: a later one (the stamps come from
+    # the cache, replay/stamp_index.py). The warm cache is filled once, untimed.
     rerun = str(Path(PY).parent / "rerun")
+    run_mode("passthrough_warm", ["--passthrough"], warm_env)
     pairs = []
     for _ in range(a.repeats):
         pt = run_mode("passthrough", ["--passthrough"])
         (work / "convert.rrd").unlink(missing_ok=True)
         t = timed([rerun, "mcap", "convert", str(rec), "-o", str(work / "convert.rrd")], env)
+        warm = run_mode("passthrough_warm", ["--passthrough"], warm_env)
         pairs.append({"passthrough_wall_s": pt["wall_s"], "convert_wall_s": t["wall_s"],
-                      "passthrough_cpu_s": pt["cpu_s"], "convert_cpu_s": t["cpu_s"],
-                      "ratio": pt["wall_s"] / t["wall_s"]})
-        print(f"rerun mcap convert wall {t['wall_s']:.1f} s  -> passthrough / convert = {pairs[-1]['ratio']:.2f}",
-              flush=True)
+                      "passthrough_warm_wall_s": warm["wall_s"],
+                      "passthrough_cpu_s": pt["cpu_s"], "convert_cpu_s": t["cpu_s"], "passthrough_warm_cpu_s": warm["cpu_s"],
+                      "ratio": pt["wall_s"] / t["wall_s"], "ratio_warm": warm["wall_s"] / t["wall_s"]})
+        print(f"rerun mcap convert wall {t['wall_s']:.1f} s  -> passthrough / convert = {pairs[-1]['ratio']:.2f} "
+              f"cold, {pairs[-1]['ratio_warm']:.2f} warm", flush=True)
     ratios = sorted(p["ratio"] for p in pairs)
+    warm_ratios = sorted(p["ratio_warm"] for p in pairs)
     result["passthrough_vs_convert"] = pairs
     result["rerun_mcap_convert_wall_s"] = sorted(p["convert_wall_s"] for p in pairs)[len(pairs) // 2]
     result["rerun_mcap_convert_rrd_mb"] = (work / "convert.rrd").stat().st_size / 1e6
     result["passthrough_over_convert"] = ratios[len(ratios) // 2]
-    print(f"passthrough / convert: median {result['passthrough_over_convert']:.2f} of {len(pairs)} pairs "
-          f"({', '.join(f'{r:.2f}' for r in ratios)})", flush=True)
+    result["passthrough_warm_over_convert"] = warm_ratios[len(warm_ratios) // 2]
+    print(f"passthrough / convert: median {result['passthrough_over_convert']:.2f} cold "
+          f"({', '.join(f'{r:.2f}' for r in ratios)}), {result['passthrough_warm_over_convert']:.2f} warm "
+          f"({', '.join(f'{r:.2f}' for r in warm_ratios)}) of {len(pairs)} runs each", flush=True)
     # Peak RSS against recording length (small frames so 300 s is affordable to simulate).
     rss = {}
     for d in [float(x) for x in a.rss_durations.split(",") if x]:

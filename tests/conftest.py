@@ -25,6 +25,8 @@ def _isolated_home(tmp_path_factory):
     old = os.environ.get("HOME")
     os.environ["HOME"] = str(home)
     os.environ.setdefault("MPLBACKEND", "Agg")
+    # the stamp cache (replay/stamp_index.py) in this session's own folder, never the user's
+    os.environ.setdefault("UAV_REPLAY_CACHE", str(tmp_path_factory.mktemp("cache")))
     yield
     if old is not None:
         os.environ["HOME"] = old

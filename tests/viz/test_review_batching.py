@@ -10,13 +10,10 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from uav_replay.replay.check import check_recording
-from uav_replay.replay.clock import estimate_clock
-from uav_replay.replay.config import check_params, load_config
 from uav_replay.replay.runner import Runner, RunParams
 from uav_replay.replay.source import open_source
 from uav_replay.viz import paths, readback, rrd
-from uav_replay.viz.session import RunOutputs, clock_from_check, run_recording
+from uav_replay.viz.session import RunOutputs, run_recording
 
 THERMAL_ONLY = RunParams(cameras=("thermal",))
 
@@ -88,19 +85,6 @@ def test_viewer_shows_exactly_the_pipeline_boxes_at_every_frame(batched_run) -> 
         transitions = [f.t_ns for f, a, b in zip(frames[1:], want, want[1:]) if a and not b]
         assert clears == transitions, kind
     assert any(not f.truth_visible for f in frames) and any(f.truth_visible for f in frames)
-
-
-def test_clock_from_check_equals_a_second_pass(sim_recording) -> None:
-    cfg = load_config(None)
-    with open_source(sim_recording, contract=cfg.contract) as src:
-        check = check_recording(src, params=check_params(cfg), contract=cfg.contract)
-        want = estimate_clock(src, mode=cfg.mode, contract=cfg.contract, overrides=cfg.clock_overrides,
-                              params=cfg.clock_params)
-        got = clock_from_check(check, src, cfg)
-    assert got.t_ref_ns == want.t_ref_ns and set(got.sensors) == set(want.sensors) == {"vicon", "hokuyo", "flir",
-                                                                                      "iphone"}
-    for k in want.sensors:
-        assert got.sensors[k] == want.sensors[k], k
 
 
 def test_image_blobs_round_trip_and_the_sink_is_waited_for(tmp_path) -> None:

@@ -24,7 +24,6 @@ any problem's kind is in ``CheckParams.fail_on``.
 from __future__ import annotations
 
 import math
-from array import array
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
@@ -32,7 +31,8 @@ import numpy as np
 
 from uav_replay.errors import ReplayError
 from uav_replay.replay.clock import (FIT_ROLES, REFERENCE_SENSOR, ClockFit, ClockOverride, ClockParams,
-                                     clock_from_samples, fit_clock, iter_stamps)
+                                     clock_from_samples, fit_clock)
+from uav_replay.replay.stamp_index import StampCache, stamp_index
 from uav_replay.schemas.contract import DEFAULT_CONTRACT, Contract, Role
 
 PROBLEM_KINDS: tuple[str, ...] = ("rate", "gap", "drops", "duplicate", "backwards", "jitter", "latency",
@@ -206,27 +206,19 @@ def _r(v: float | None, nd: int) -> float | None:
 
 def check_recording(source, *, params: CheckParams = CheckParams(), contract: Contract | None = None,
                     recording: str | None = None, start_ns: int | None = None,
-                    end_ns: int | None = None) -> CheckReport:
+                    end_ns: int | None = None, cache: StampCache | bool | None = True) -> CheckReport:
     """Check every stream of ``source`` (a :class:`~uav_replay.replay.source.Source`) in one pass.
 
     :param recording: name shown in the report (default: the source's ``name`` or ``paths``).
     :param start_ns: / :param end_ns: log-time window ``[start, end)``, ns; None = everything.
+    :param cache: where the recording's stamps may be kept between runs (see
+        :func:`~uav_replay.replay.stamp_index.stamp_index`); the pass is skipped on a hit.
     :raises ReplayError: the source holds no message at all.
     """
     contract = contract or getattr(source, "contract", None) or DEFAULT_CONTRACT
-    logs: dict[str, array] = {}
-    stamps: dict[str, array] = {}
-    for raw, s in iter_stamps(source, None, start_ns, end_ns):
-        topic = raw.topic
-        lg = logs.get(topic)
-        if lg is None:
-            lg = logs[topic] = array("q")
-            stamps[topic] = array("q")
-        lg.append(raw.log_time_ns)
-        stamps[topic].append(-1 if s is None else s)
-    if not logs:
+    arrays = stamp_index(source, cache, start_ns=start_ns, end_ns=end_ns).window(None, start_ns, end_ns)
+    if not arrays:
         raise ReplayError(f"{recording or 'recording'}: expected messages, found none")
-    arrays = {t: (np.frombuffer(logs[t], np.int64), np.frombuffer(stamps[t], np.int64)) for t in logs}
     t_start = min(int(a[0].min()) for a in arrays.values())
     t_end = max(int(a[0].max()) for a in arrays.values())
     name = recording or str(getattr(source, "name", None) or getattr(source, "paths", "recording"))

@@ -441,8 +441,10 @@ def iter_stamps(source, topics: Iterable[str] | None = None, start_ns: int | Non
 def estimate_clock(source, *, mode: TimeMode = TimeMode.CORRECTED, contract: Contract | None = None,
                    overrides: Mapping[str, ClockOverride] | None = None, params: ClockParams = ClockParams(),
                    start_ns: int | None = None, end_ns: int | None = None,
-                   t_ref_ns: int | None = None) -> ClockModel:
-    """Estimate every sensor's clock from a :class:`~uav_replay.replay.source.Source` (one pass).
+                   t_ref_ns: int | None = None, cache=True) -> ClockModel:
+    """Estimate every sensor's clock from a :class:`~uav_replay.replay.source.Source` (one pass,
+    or none when the recording's stamps are held or cached: see
+    :func:`~uav_replay.replay.stamp_index.stamp_index` for ``cache``).
 
     Reads only log times and serialized header stamps (no payload decoding). For ``log`` and
     ``header`` modes nothing is read.
@@ -453,21 +455,40 @@ def estimate_clock(source, *, mode: TimeMode = TimeMode.CORRECTED, contract: Con
     contract = contract or getattr(source, "contract", None) or DEFAULT_CONTRACT
     if mode is not TimeMode.CORRECTED:
         return ClockModel(mode, {}, contract, int(t_ref_ns or 0))
-    topics = fit_topics(contract)
-    logs: dict[str, list] = {}
-    stamps: dict[str, list] = {}
-    from array import array
+    from uav_replay.replay.stamp_index import stamp_index
 
-    first = None
-    for raw, s in iter_stamps(source, list(topics), start_ns, end_ns):
-        if first is None:
-            first = raw.log_time_ns
-        if s is None:
-            continue
-        sensor = topics[raw.topic]
-        logs.setdefault(sensor, array("q")).append(raw.log_time_ns)
-        stamps.setdefault(sensor, array("q")).append(s)
+    topics = fit_topics(contract)
+    arrays = stamp_index(source, cache, start_ns=start_ns, end_ns=end_ns).window(topics, start_ns, end_ns)
+    samples, first = pooled_samples(arrays, topics)
     t_ref = int(t_ref_ns if t_ref_ns is not None else (first or 0))
-    samples = {k: (np.frombuffer(logs[k], np.int64), np.frombuffer(stamps[k], np.int64)) for k in logs}
     return clock_from_samples(samples, t_ref_ns=t_ref, mode=mode, contract=contract, overrides=overrides,
                               params=params)
+
+
+def pooled_samples(arrays: Mapping[str, tuple[np.ndarray, np.ndarray]], topics: Mapping[str, str]
+                   ) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], int | None]:
+    """Per sensor, the ``(log_ns, stamp_ns)`` samples of its topics merged in log-time order
+    (equal times: topic by topic), unreadable stamps (-1) left out; and the first log time of any
+    of those topics' messages (None if none).
+
+    :param arrays: topic -> ``(log_ns, stamp_ns)`` in arrival order (a :class:`StampIndex` window).
+    :param topics: topic -> sensor (:func:`fit_topics`).
+    """
+    parts: dict[str, list] = {}
+    first = None
+    for topic, sensor in topics.items():
+        if topic not in arrays:
+            continue
+        log, stamp = (np.asarray(a, np.int64) for a in arrays[topic])
+        if len(log):
+            lo = int(log.min())
+            first = lo if first is None else min(first, lo)
+        ok = stamp >= 0
+        parts.setdefault(sensor, []).append((log[ok], stamp[ok]))
+    samples = {}
+    for sensor, ps in parts.items():
+        log = np.concatenate([p[0] for p in ps])
+        stamp = np.concatenate([p[1] for p in ps])
+        order = np.argsort(log, kind="stable")
+        samples[sensor] = (log[order], stamp[order])
+    return samples, first

@@ -110,7 +110,9 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
             check = checking.result()
         finally:
             pool.shutdown(wait=True)  # an interrupt waits for the pass, which reads the still open file
-        clock = clock_from_check(check, src, config)
+        # the check's pass left the recording's stamps on the source: this fit reads nothing
+        clock = estimate_clock(src, mode=config.mode, contract=config.contract, overrides=config.clock_overrides,
+                               params=config.clock_params)
         motion_report: dict[str, Any] = {}
         if motion:
             from uav_replay.replay.motion import clock_overrides_from_motion, motion_offsets
@@ -201,44 +203,6 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
         runner.report.summary = summary
         files = {**write_report(runner.report, outputs.report_dir, plots=False), **plots}
     return RunResult(summary, rrd_path, files, wall, rec_s, interrupted, warnings)
-
-
-def clock_from_check(check, src, config):
-    """The clock model ``estimate_clock`` would fit, from the stamps ``check`` already read.
-
-    ``check_recording`` and ``estimate_clock`` each read every header stamp of the recording (a full
-    pass over the file, ~3 s per GB here); the check's per-stream arrays hold the same
-    ``(log_ns, stamp_ns)`` samples, so they are pooled per sensor in log-time order and fitted
-    without a second pass. Streams with unreadable stamps (the check filled them with log times)
-    fall back to the second pass.
-    """
-    import numpy as np
-
-    from uav_replay.replay.clock import TimeMode, clock_from_samples, estimate_clock, fit_topics
-
-    topics = fit_topics(config.contract)
-    series = getattr(check, "series", None) or {}
-    if config.mode is not TimeMode.CORRECTED or not series or any(
-            p.kind == "no_stamp" and p.topic in topics for p in check.problems):
-        return estimate_clock(src, mode=config.mode, contract=config.contract, overrides=config.clock_overrides,
-                              params=config.clock_params)
-    parts: dict[str, list] = {}
-    first = None
-    for topic, sensor in topics.items():
-        ser = series.get(topic)
-        if ser is None or len(ser.log_ns) == 0:
-            continue
-        parts.setdefault(sensor, []).append((np.asarray(ser.log_ns, np.int64), np.asarray(ser.stamp_ns, np.int64)))
-        lo = int(ser.log_ns.min())
-        first = lo if first is None else min(first, lo)
-    samples = {}
-    for sensor, ps in parts.items():
-        log = np.concatenate([p[0] for p in ps])
-        stamp = np.concatenate([p[1] for p in ps])
-        order = np.argsort(log, kind="stable")
-        samples[sensor] = (log[order], stamp[order])
-    return clock_from_samples(samples, t_ref_ns=int(first or 0), mode=config.mode, contract=config.contract,
-                              overrides=config.clock_overrides, params=config.clock_params)
 
 
 def _check_series(check) -> dict[str, dict[str, Any]]:
