@@ -366,19 +366,12 @@ _BLOB_TYPE = pa.list_(pa.field("item", pa.uint8(), nullable=False))  # rerun's B
 
 def _blob_column(values: list) -> pa.ListArray:
     """One row per buffer as a ``list<uint8>`` array built with a single copy (the SDK's own
-    conversion copies each buffer, then concatenates them: twice the memory traffic).
-
-    The copy is Arrow's ``concat_arrays`` over zero-copy views, which releases the GIL: with
-    ``b"".join`` the main thread held it for the whole GB of a minute's images (~0.5 s of
-    --passthrough's replay), time the prefetch threads could not use.
-    """
+    conversion copies each buffer, then concatenates them: twice the memory traffic)."""
     lengths = np.fromiter((memoryview(v).nbytes for v in values), np.int64, len(values))
     offsets = np.zeros(len(values) + 1, np.int32)
     np.cumsum(lengths, out=offsets[1:])
-    u8 = pa.uint8()
-    flat = pa.concat_arrays([pa.Array.from_buffers(u8, n, [None, pa.py_buffer(v)])
-                             for v, n in zip(values, lengths.tolist())])
-    return pa.ListArray.from_arrays(pa.array(offsets), flat, type=_BLOB_TYPE)
+    flat = np.frombuffer(b"".join(values), np.uint8)
+    return pa.ListArray.from_arrays(pa.array(offsets), pa.array(flat), type=_BLOB_TYPE)
 
 
 def _concat(values: list) -> np.ndarray | list:
