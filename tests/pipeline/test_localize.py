@@ -6,8 +6,8 @@ import pytest
 from uav_replay.geometry import R_BODY_OPTICAL, intrinsics_from_fov, make_T, project, transform_points, invert_T
 from uav_replay.pipeline.localize import (DroneSize, FusionFilter, FusionMeasurement, LocalizeParams,
                                           PaperCalibration, WidthCalibration, WidthCalibrationParams,
-                                          finite_difference_velocity, localize_geometric, localize_paper,
-                                          remove_motion_blur)
+                                          finite_difference_velocity, has_drone_shape, localize_geometric,
+                                          localize_paper, remove_motion_blur, shape_ratio)
 
 K = intrinsics_from_fov(640, 512, np.deg2rad(45.0))
 # Camera 1.2 m above the world origin looking along +x (optical z = world x).
@@ -48,6 +48,25 @@ def test_a_box_off_the_optical_axis_is_wider_and_the_range_allows_for_it():
     naive = localize_geometric(_box_of(p), K=K, T_world_cam=T_WORLD_CAM, drone=DRONE,
                                params=LocalizeParams(oblique=False))
     assert naive.depth_m == pytest.approx(5.0 * np.cos(np.deg2rad(20.0)), rel=1e-3)  # 6 % short
+
+
+def test_a_box_of_the_drone_s_proportions_has_its_shape_and_a_partial_one_does_not():
+    for p in (np.array([5.0, 0.7, 1.6]), np.array([4.0, 4.0 * np.tan(np.deg2rad(20.0)), 0.6])):
+        box = _box_of(p)
+        assert shape_ratio(box, K=K, drone=DRONE) == pytest.approx(1.0, abs=2e-3)  # off the axis too
+        assert has_drone_shape(box, K=K, drone=DRONE)
+        c, w, h = (box[:2] + box[2:]) / 2, box[2] - box[0], box[3] - box[1]
+        # the motors alone: a fifth of the width, half the height -> 0.4x the drone's proportions
+        motors = np.r_[c - [w / 10, h / 4], c + [w / 10, h / 4]]
+        assert shape_ratio(motors, K=K, drone=DRONE) == pytest.approx(0.4, rel=1e-2)
+        assert not has_drone_shape(motors, K=K, drone=DRONE)
+        assert has_drone_shape(motors, K=K, drone=DRONE, params=LocalizeParams(max_shape_ratio=None))
+        # a quarter wider (the heading turning the rotors side-on) is still the drone
+        wide = np.r_[c - [w * 0.625, h / 2], c + [w * 0.625, h / 2]]
+        assert shape_ratio(wide, K=K, drone=DRONE) == pytest.approx(1.25, rel=1e-2)
+        assert has_drone_shape(wide, K=K, drone=DRONE)
+    with pytest.raises(ValueError, match="max_shape_ratio"):
+        LocalizeParams(max_shape_ratio=0.8)
 
 
 def test_box_centre_below_the_tracked_origin_is_corrected():

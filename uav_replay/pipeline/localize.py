@@ -64,16 +64,25 @@ class LocalizeParams:
         ``w = fx * W * sqrt(1 + x^2) / z`` px, not ``fx * W / z`` (it is nearer than its depth says,
         and the image stretches away from the centre). Without it the range comes out
         ``1 - cos(angle)`` short: 3-4 % at 15 degrees off the axis.
+    :param max_shape_ratio: a box whose proportions are more than this factor off the drone's
+        (see :func:`shape_ratio`) does not show the whole drone and is not localized (None: all
+        are). A thermal blob that lost the drone's body to a warm background kept only its motors:
+        the box shrank to a fifth of the drone's width over a few frames and put it 30 m away
+        (seed 60: 13 such frames carried a third of the thermal depth error). Real boxes stay
+        within 1.25x (the drone's heading and tilt change its proportions that much).
     """
 
     size_from: str = "width"
     lidar_surface_offset_m: float = 0.05
     max_ray_miss_m: float = 0.5
     oblique: bool = True
+    max_shape_ratio: float | None = 1.5
 
     def __post_init__(self) -> None:
         if self.size_from not in ("width", "height", "mean"):
             raise ValueError(f"expected size_from in (width, height, mean), found {self.size_from!r}")
+        if self.max_shape_ratio is not None and not self.max_shape_ratio >= 1.0:
+            raise ValueError(f"expected max_shape_ratio >= 1 or None, found {self.max_shape_ratio}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,6 +109,30 @@ def _box_centre_size(box_xyxy_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if not (w > 0 and h > 0):
         raise ValueError(f"expected a box with positive size, found {b.tolist()}")
     return np.array([(b[0] + b[2]) / 2, (b[1] + b[3]) / 2]), np.array([w, h])
+
+
+def shape_ratio(box_xyxy_px: np.ndarray, *, K: np.ndarray, drone: DroneSize, oblique: bool = True) -> float:
+    """How far a box's proportions are from the drone's: the depth its height implies over the
+    depth its width implies, ``(fy H ky / h) / (fx W kx / w)``; 1 for a box of exactly the drone's
+    shape, < 1 when it is too narrow for its height, > 1 when too wide.
+
+    :param oblique: include the obliquity factors ``kx, ky`` (as :class:`LocalizeParams` does).
+    """
+    c, size = _box_centre_size(box_xyxy_px)
+    ray = np.linalg.inv(np.asarray(K, np.float64)) @ np.array([c[0], c[1], 1.0])
+    kx, ky = _obliquity(ray) if oblique else (1.0, 1.0)
+    zw = float(K[0][0]) * drone.width_m * kx / size[0]
+    zh = float(K[1][1]) * drone.height_m * ky / size[1]
+    return zh / zw
+
+
+def has_drone_shape(box_xyxy_px: np.ndarray, *, K: np.ndarray, drone: DroneSize,
+                    params: LocalizeParams = LocalizeParams()) -> bool:
+    """Whether the box's proportions are within ``params.max_shape_ratio`` of the drone's."""
+    if params.max_shape_ratio is None:
+        return True
+    q = shape_ratio(box_xyxy_px, K=K, drone=drone, oblique=params.oblique)
+    return 1.0 / params.max_shape_ratio <= q <= params.max_shape_ratio
 
 
 def localize_geometric(box_xyxy_px: np.ndarray, *, K: np.ndarray, T_world_cam: np.ndarray, drone: DroneSize,

@@ -26,7 +26,8 @@ from uav_replay.pipeline.evaluate import Evaluator
 from uav_replay.pipeline.lidar import LidarBackground, LidarParams, LidarResult, segment_scan
 from uav_replay.pipeline.localize import (DroneSize, FusionFilter, FusionMeasurement, FusionParams, LocalizeParams,
                                           PaperCalibration, WidthCalibration, WidthCalibrationParams,
-                                          localize_geometric, localize_paper, remove_motion_blur)
+                                          has_drone_shape, localize_geometric, localize_paper,
+                                          remove_motion_blur)
 from uav_replay.pipeline.modality import ModalityDecision, ModalityParams, ModalitySwitch
 from uav_replay.pipeline.thermal import (BackgroundParams, StaticHeatModel, StaticHeatParams, ThermalBackground,
                                          ThermalParams, ThermalResult, detect_thermal, roi_around_box)
@@ -213,6 +214,8 @@ class Runner:
         self.eval_detection = {s: Evaluator() for s in ("rgb", "thermal")}
         self.stage_s: dict[str, list[float]] = {}
         self.frames = {"rgb": 0, "thermal": 0}
+        # boxes not localized, per camera and reason ("edge": cut by the frame; "shape": not the drone's proportions)
+        self.not_localized: dict[str, dict[str, int]] = {"rgb": {"edge": 0, "shape": 0}, "thermal": {"edge": 0, "shape": 0}}
         self.report = ReportData(summary={}, series={s: Series() for s in ("rgb", "thermal", "fused")})
         self.trajectories: dict[str, list[np.ndarray]] = {"truth": [], "rgb": [], "thermal": [], "fused": []}
         self._calib: dict[str, _Calib] = {}
@@ -501,8 +504,16 @@ class Runner:
             t0 = time.perf_counter()
             if p.deblur and b.exposure is not None and out.track is not None and out.track.x_post is not None:
                 box = remove_motion_blur(box, out.track.x_post[4:6], b.exposure.exposure_time_s)
-            self._localize(out, box, calib, T_world_rig)
+            # A box without the drone's proportions (a thermal blob reduced to the motors) does not
+            # show the whole drone either (LocalizeParams.max_shape_ratio).
+            if has_drone_shape(box, K=calib.K, drone=p.drone_thermal if b.camera == "thermal" else p.drone,
+                               params=p.localize):
+                self._localize(out, box, calib, T_world_rig)
+            else:
+                self.not_localized[b.camera]["shape"] += 1
             self._time("localize", t0, out)
+        elif cut and calib is not None:
+            self.not_localized[b.camera]["edge"] += 1
 
         # Fusion: the filter runs on the common clock across both cameras.
         if self._fusion_t is not None or out.position_m is not None:
@@ -627,6 +638,7 @@ class Runner:
         return {
             "recording": recording,
             "frames": dict(self.frames),
+            "not_localized": {m: dict(v) for m, v in self.not_localized.items()},
             "detection": det,
             "position_mae_mm": mae,
             "position_pct": pct,
