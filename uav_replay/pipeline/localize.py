@@ -57,7 +57,11 @@ class LocalizeParams:
     """:param size_from: box dimension used for range from size: ``"width"``, ``"height"`` or
         ``"mean"`` (mean of both depth estimates).
     :param lidar_surface_offset_m: the lidar sees the drone's near surface; its centre is this much
-        further along the lidar ray (m).
+        further along the lidar ray (m). Measured, not guessed: on the tuning recording (seed 60)
+        in-plane depths with 0.05 m came out 63 mm short (median of 633 RGB frames; the same on the
+        thermal ones), so 0.11 m; the mean of the points a 0.25-degree scan gets from the
+        simulated Phantom alone would say 0.067 m. It is a property of the drone (and the lidar):
+        calibrate it for another one from a recording with VICON (``report.json``'s in-plane depth).
     :param max_ray_miss_m: a lidar point further than this from the camera ray is not the drone.
     :param oblique: range from size accounts for the box being off the optical axis: a body of
         width ``W`` at depth ``z`` whose ray is ``x = (u - cx) / fx`` off the axis shows
@@ -73,7 +77,7 @@ class LocalizeParams:
     """
 
     size_from: str = "width"
-    lidar_surface_offset_m: float = 0.05
+    lidar_surface_offset_m: float = 0.11
     max_ray_miss_m: float = 0.5
     oblique: bool = True
     max_shape_ratio: float | None = 1.5
