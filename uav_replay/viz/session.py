@@ -107,11 +107,6 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
             from uav_replay.viz.blueprint import review_blueprint
             from uav_replay.viz.review import ReviewLogger
 
-            if outputs.report_dir is not None:
-                # The report's plots need matplotlib (~0.5 s to import, all of it holding the GIL):
-                # imported here, where this thread would only wait for the pass, not after the replay.
-                import matplotlib.figure  # noqa: F401
-
             check = checking.result()
         finally:
             pool.shutdown(wait=True)  # an interrupt waits for the pass, which reads the still open file
