@@ -75,6 +75,9 @@ def test_report_files_and_keys(thermal_run) -> None:
         assert key in rep
     assert set(rep["detection"]["thermal"]) >= {"correct_rate", "avg_score", "fps"}
     assert set(rep["position_mae_mm"]["thermal"]) == {"x", "y", "z"}
+    # boxes not localized, per reason; together fewer than the frames with a detection
+    skipped = rep["not_localized"]["thermal"]
+    assert set(skipped) == {"edge", "shape"} and 0 <= sum(skipped.values()) < rep["frames"]["thermal"]
     for png in ("position_xyz.png", "trajectory_3d.png", "error_time.png", "check_timing.png"):
         assert (out / "report" / png).stat().st_size > 10_000
     assert "Table III" in (out / "report" / "report.md").read_text()
