@@ -160,3 +160,17 @@ def test_a_window_is_read_alone_unless_the_whole_index_is_at_hand(rec, tmp_path,
         direct = check_recording(src, cache=False, start_ns=w[0], end_ns=w[1])
     assert passes[0] == n + 1  # (served read nothing)
     assert served.to_json() == direct.to_json()
+
+
+def test_a_second_run_says_its_stamps_came_from_the_cache(rec, tmp_path, monkeypatch, passes) -> None:
+    from uav_replay.replay.runner import RunParams
+    from uav_replay.viz.session import RunOutputs, run_recording
+
+    monkeypatch.setenv(ENV, str(tmp_path / "cache"))
+    runs = [run_recording(rec, params=RunParams(passthrough=True), outputs=RunOutputs(rrd=None, report_dir=None),
+                          progress=False) for _ in range(2)]
+    assert passes[0] == 1  # the check and the clock fit of both runs: one pass
+    assert [r.summary["check"]["stamps_from_cache"] for r in runs] == [False, True]
+    assert runs[0].summary["check"] | {"stamps_from_cache": True} == runs[1].summary["check"]
+    assert runs[0].summary["frames"] == runs[1].summary["frames"] and runs[0].summary["frames"]["thermal"] > 50
+    assert "stamps from the cache" in runs[1].summary_text() and "cache" not in runs[0].summary_text()

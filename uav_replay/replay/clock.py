@@ -27,11 +27,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any, Iterable, Iterator, Mapping
+from typing import TYPE_CHECKING, Any, Iterable, Iterator, Mapping
 
 import numpy as np
 
 from uav_replay.schemas.contract import DEFAULT_CONTRACT, SENSOR_HOST, SENSOR_VICON, Contract, Role
+
+if TYPE_CHECKING:  # a type only: stamp_index reads the stamps through iter_stamps here
+    from uav_replay.replay.stamp_index import StampCache
 
 # Streams whose stamps feed a clock fit: the periodic sensor streams (no CameraInfo, truth, tf).
 FIT_ROLES: tuple[Role, ...] = (Role.RGB_IMAGE, Role.RGB_EXPOSURE, Role.THERMAL_IMAGE, Role.LIDAR,
@@ -441,7 +444,7 @@ def iter_stamps(source, topics: Iterable[str] | None = None, start_ns: int | Non
 def estimate_clock(source, *, mode: TimeMode = TimeMode.CORRECTED, contract: Contract | None = None,
                    overrides: Mapping[str, ClockOverride] | None = None, params: ClockParams = ClockParams(),
                    start_ns: int | None = None, end_ns: int | None = None,
-                   t_ref_ns: int | None = None, cache=True) -> ClockModel:
+                   t_ref_ns: int | None = None, cache: "StampCache | bool | None" = True) -> ClockModel:
     """Estimate every sensor's clock from a :class:`~uav_replay.replay.source.Source` (one pass,
     or none when the recording's stamps are held or cached: see
     :func:`~uav_replay.replay.stamp_index.stamp_index` for ``cache``).

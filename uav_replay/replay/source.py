@@ -153,7 +153,8 @@ class Source:
         self._decode_warned: set[tuple[int, int]] = set()
         self._own_warnings: list[str] = []
         self._logged = [0] * len(self._files)  # per file: how many of its warnings were logged
-        self._stamp_index = None  # the whole recording's stamps once read (replay/stamp_index.py)
+        # the whole recording's StampIndex once read (replay/stamp_index.py; None before)
+        self.stamps = None
         self._flush_warnings()
 
     # -- description ------------------------------------------------------------------------

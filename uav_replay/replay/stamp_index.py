@@ -98,7 +98,7 @@ def stamp_index(source, cache: "StampCache | None | bool" = True, *, start_ns: i
         the cache when the whole index is there; otherwise only the window is read (a few seconds
         of a long flight must not cost a pass over all of it), and not kept.
     """
-    held = getattr(source, "_stamp_index", None)
+    held = getattr(source, "stamps", None)
     if held is not None:
         return held
     store = StampCache.from_env() if cache is True else (cache or None)
@@ -111,8 +111,8 @@ def stamp_index(source, cache: "StampCache | None | bool" = True, *, start_ns: i
         index = read_stamp_index(source)
         if key is not None and len(getattr(source, "warnings", [])) == warnings_before:
             store.store(key, index)
-    if hasattr(source, "_stamp_index"):
-        source._stamp_index = index
+    if hasattr(source, "stamps"):
+        source.stamps = index
     return index
 
 
@@ -162,9 +162,7 @@ class StampCache:
             if any(len(a) != len(b) for a, b in arrays.values()):
                 return None
             os.utime(path)  # recently used
-        except (OSError, KeyError, ValueError, TypeError, json.JSONDecodeError):
-            return None
-        except Exception:  # noqa: BLE001 - a damaged zip can raise anything: the cache is optional
+        except Exception:  # noqa: BLE001 - absent, or a damaged zip (which can raise anything): read again
             return None
         return StampIndex(arrays, from_cache=True)
 

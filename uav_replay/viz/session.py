@@ -66,7 +66,8 @@ class RunResult:
             lines.append(f"  evaluation {s['evaluation']}")
         chk = s.get("check", {})
         lines.append(f"  timestamp check: {'passed' if chk.get('passed') else 'FAILED'} "
-                     f"({len(chk.get('problems', []))} problems; see `uav-replay check`)")
+                     f"({len(chk.get('problems', []))} problems; see `uav-replay check`)"
+                     + ("; stamps from the cache" if chk.get("stamps_from_cache") else ""))
         for w in self.warnings:
             lines.append(f"  warning: {w}")
         if self.rrd is not None:
@@ -179,8 +180,10 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
         logger.finish()
         rec.flush()
         warnings = list(src.warnings)
+        stamps = src.stamps
         summary = runner.summary(recording=name, check={"passed": check.passed,
-                                                        "problems": [p.line() for p in check.problems]})
+                                                        "problems": [p.line() for p in check.problems],
+                                                        "stamps_from_cache": bool(stamps and stamps.from_cache)})
         if interrupted:
             summary["interrupted"] = True
         if motion_report:
