@@ -28,6 +28,7 @@ def test_frame_thermal_artifacts_match_run(sim_recording, tmp_path) -> None:
         np.testing.assert_allclose(d["detection"]["chosen_xyxy_px"], fr.detection_xyxy_px)
     if fr.position_m is not None:
         np.testing.assert_allclose(d["localization"]["geometric"]["position_world_m"], fr.position_m)
+    assert d["localization"]["not_localized"] == fr.not_localized
     # The single-frame rrd holds that frame's image at the same time as run logs it.
     times, _ = readback.column(out / "frame.rrd", paths.image_path("thermal"), "Image:buffer")
     assert times == [fr.t_ns]

@@ -158,3 +158,18 @@ def test_passthrough_logs_images_and_the_scan_without_perception(sim_recording, 
     assert not any(det)  # no perception: no detections
     assert (tmp_path / "rep" / "check_timing.png").exists()
     assert not (tmp_path / "rep" / "position_xyz.png").exists()  # nothing estimated to plot
+
+
+def test_every_box_not_localized_has_a_line_in_the_log(sim_recording, tmp_path) -> None:
+    from uav_replay.pipeline.localize import LocalizeParams
+
+    # a shape tolerance no real box meets: every thermal box is refused, and says why in the log
+    strict = RunParams(cameras=("thermal",), localize=LocalizeParams(max_shape_ratio=1.0001))
+    res = run_recording(sim_recording, params=strict, outputs=RunOutputs(tmp_path / "s.rrd", None), progress=False)
+    counts = res.summary["not_localized"]["thermal"]
+    assert counts["shape"] > 30 and res.summary["position_mae_mm"]["thermal"]["z"] is None
+    _, texts = readback.column(res.rrd, paths.LOG, "TextLog:text")
+    lines = [str(t[0] if isinstance(t, (list, tuple)) else t) for t in texts]
+    skipped = [t for t in lines if "box not localized" in t]
+    assert len(skipped) == counts["shape"] + counts["edge"]
+    assert sum("(shape ratio " in t for t in skipped) == counts["shape"]

@@ -124,6 +124,7 @@ def frame_json(fr: FrameResult, runner: Runner) -> dict[str, Any]:
         p = fr.paper
         loc["paper"] = {"C_P_px": _arr(p.C_P_px), "l_px": p.l_px, "L_m": p.L_m, "D_m": p.D_m, "C_R_m": _arr(p.C_R_m),
                         "in_plane": p.in_plane, "position_world_m": _arr(p.position_world_m)}
+    loc["not_localized"] = fr.not_localized  # why the box gave no position ("edge", "shape ratio ..."), or None
     loc["fused_world_m"] = _arr(fr.fused_m)
     loc["truth_world_m"] = _arr(fr.truth_m)
     if fr.position_m is not None and fr.truth_m is not None:

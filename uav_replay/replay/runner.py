@@ -27,7 +27,7 @@ from uav_replay.pipeline.lidar import LidarBackground, LidarParams, LidarResult,
 from uav_replay.pipeline.localize import (DroneSize, FusionFilter, FusionMeasurement, FusionParams, LocalizeParams,
                                           PaperCalibration, WidthCalibration, WidthCalibrationParams,
                                           has_drone_shape, localize_geometric, localize_paper,
-                                          remove_motion_blur)
+                                          remove_motion_blur, shape_ratio)
 from uav_replay.pipeline.modality import ModalityDecision, ModalityParams, ModalitySwitch
 from uav_replay.pipeline.thermal import (BackgroundParams, StaticHeatModel, StaticHeatParams, ThermalBackground,
                                          ThermalParams, ThermalResult, detect_thermal, roi_around_box)
@@ -154,6 +154,9 @@ class FrameResult:
     truth_m: np.ndarray | None = None
     latency_ms: dict[str, float] = field(default_factory=dict)
     segments: tuple[str, ...] = ()
+    # why this frame's box was not localized: "edge" (cut by the frame) or "shape ratio 0.42"
+    # (not the drone's proportions, LocalizeParams.max_shape_ratio); None: localized, or no box
+    not_localized: str | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -506,14 +509,17 @@ class Runner:
                 box = remove_motion_blur(box, out.track.x_post[4:6], b.exposure.exposure_time_s)
             # A box without the drone's proportions (a thermal blob reduced to the motors) does not
             # show the whole drone either (LocalizeParams.max_shape_ratio).
-            if has_drone_shape(box, K=calib.K, drone=p.drone_thermal if b.camera == "thermal" else p.drone,
-                               params=p.localize):
+            drone = p.drone_thermal if b.camera == "thermal" else p.drone
+            if has_drone_shape(box, K=calib.K, drone=drone, params=p.localize):
                 self._localize(out, box, calib, T_world_rig)
             else:
                 self.not_localized[b.camera]["shape"] += 1
+                q = shape_ratio(box, K=calib.K, drone=drone, oblique=p.localize.oblique)
+                out.not_localized = f"shape ratio {q:.2f}"
             self._time("localize", t0, out)
         elif cut and calib is not None:
             self.not_localized[b.camera]["edge"] += 1
+            out.not_localized = "edge"
 
         # Fusion: the filter runs on the common clock across both cameras.
         if self._fusion_t is not None or out.position_m is not None:

@@ -152,6 +152,8 @@ class ReviewLogger:
         self.log_lidar(fr)
         self.log_positions(fr)
         self.log_metrics(fr)
+        if fr.not_localized is not None:
+            rrd.log_frame_note(self.cols, f"{fr.camera} frame {fr.index}: box not localized ({fr.not_localized})")
 
     def log_problems(self, problems: Iterable[dict[str, Any]], t0_ns: int) -> None:
         """The ``check`` problems as TextLog entries at their times."""

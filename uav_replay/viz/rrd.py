@@ -380,6 +380,12 @@ def _concat(values: list) -> np.ndarray | list:
     return np.concatenate([np.asarray(v) for v in values])
 
 
+def log_frame_note(cols: "Columns", text: str, *, level: str = "INFO") -> None:
+    """A line in the check's log at the current frame's time (a frame-level event, such as a box
+    that was not localized), batched with the frame's other rows."""
+    cols.add(paths.LOG, rr.TextLog, text=text, level=level)
+
+
 def log_text(rec: rr.RecordingStream, text: str, *, level: str = "WARN") -> None:
     """A line of the ``check`` report (or a run event) at the current time."""
     rec.log(paths.LOG, rr.TextLog(text, level=level))
