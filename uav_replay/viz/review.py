@@ -153,7 +153,8 @@ class ReviewLogger:
         self.log_positions(fr)
         self.log_metrics(fr)
         if fr.not_localized is not None:
-            rrd.log_frame_note(self.cols, f"{fr.camera} frame {fr.index}: box not localized ({fr.not_localized})")
+            # the reason first: a narrow log view shows the start of the line
+            rrd.log_frame_note(self.cols, f"box not localized ({fr.not_localized}): {fr.camera} frame {fr.index}")
 
     def log_problems(self, problems: Iterable[dict[str, Any]], t0_ns: int) -> None:
         """The ``check`` problems as TextLog entries at their times."""
