@@ -41,7 +41,7 @@ def test_thermal_detections_recover_the_offset_within_6_ms(offset_recording):
     r = res["thermal"]
     assert r.ok and r.inliers >= 40
     assert abs(r.offset_ns / 1e6 - FLIR_OFFSET_MS) <= 6.0
-    assert "lidar" in res  # estimated (precision is poor while the drone is seldom in the scan plane)
+    assert not res["lidar"].ok  # 2.5 s: too few scans with the drone in the lidar plane (CollectParams.lidar_min_scans)
 
 
 def test_reference_is_on_the_vicon_clock_and_projects_into_the_image(offset_recording):
@@ -119,9 +119,17 @@ def test_lidar_bearing_recovers_the_offset_within_6_ms(lidar_recording):
     assert r.precision_ns < 3e6
 
 
+def test_lidar_offset_needs_enough_scans_in_its_plane(lidar_recording):
+    from uav_replay.replay.motion import CollectParams
+
+    with open_source(lidar_recording) as src:
+        r = motion_offsets(src, sensors=("lidar",), collect=CollectParams(lidar_min_scans=10_000))["lidar"]
+    assert not r.ok and 50 < r.samples < 10_000 and "at least 10000 measurements" in r.reason
+
+
 def test_lidar_gives_no_offset_from_a_flight_that_barely_reaches_its_plane(offset_recording):
     # 2.5 s: the drone is in the scan plane in a handful of scans; no estimate rather than a guess
     with open_source(offset_recording) as src:
         r = motion_offsets(src, sensors=("lidar",))["lidar"]
-    assert not r.ok and r.samples < 10 and "at least 10 measurements" in r.reason
+    assert not r.ok and r.samples < 10 and "at least 50 measurements" in r.reason
     assert r.precision_ns == float("inf")

@@ -48,6 +48,11 @@ class CollectParams:
     """How tracks are collected (the detectors' and tracker's settings are the run's defaults).
 
     :param lidar_gate_m: a lidar cluster farther than this from the truth (at lag 0) is not the drone.
+    :param lidar_min_scans: fewer scans with the drone in the lidar plane than this: no lidar offset.
+        Measured with injected offsets: 30 s flights (226-305 such scans) and 15 s flown twice as
+        fast (79-190) came within 0.7-3.8 ms, one 15 s flight with 57 within 1 ms; 10 s flights
+        (14-23 scans) were 1-37 ms off, several times the precision they claimed (6-35 ms), so
+        below 50 the estimate is refused rather than given.
     :param drone_half_extents_m: half size of the drone's box (its x, y, z), m: the thermal
         camera's truth is the centre of that box's image. Default: the motors of a 350 mm (motor
         to motor, diagonal) quadcopter, ``0.35 / (2 sqrt 2)`` m along x and y - the hottest points,
@@ -62,6 +67,7 @@ class CollectParams:
     tracker: TrackerParams = TrackerParams(birth_hits=2, max_misses=5)
     lidar: LidarParams = LidarParams()
     lidar_gate_m: float = 0.5
+    lidar_min_scans: int = 50
     drone_half_extents_m: tuple[float, float, float] = (0.124, 0.124, 0.1)
     # What the RGB box bounds: the whole airframe, rotor tips (0.244 m) to landing gear, centred
     # 42 mm below the body origin (136 mm below to 52 mm above); an origin-centred box instead
@@ -278,10 +284,12 @@ def motion_offsets(source, *, sensors: Iterable[str] = ("thermal", "lidar"), tru
             # bearing's stays within 3 ms.
             r0 = float(np.median(np.hypot(ref[1][:, 0], ref[1][:, 1])))
             mv, ref = _polar(mv, r0)[:, :1], (ref[0], _polar(ref[1], r0)[:, :1])
+            sensor_params = dataclasses.replace(params, min_samples=max(params.min_samples, collect.lidar_min_scans))
         else:
             mt = np.asarray(tracks.meas_t_ns.get(sensor, []), np.int64)
             mv = np.asarray(tracks.meas.get(sensor, []), np.float64).reshape(-1, 2)
-        out[sensor] = estimate_motion_offset(mt, mv, ref[0], ref[1], params=params)
+            sensor_params = params
+        out[sensor] = estimate_motion_offset(mt, mv, ref[0], ref[1], params=sensor_params)
     return out
 
 
