@@ -124,12 +124,12 @@ def test_lidar_offset_needs_enough_scans_in_its_plane(lidar_recording):
 
     with open_source(lidar_recording) as src:
         r = motion_offsets(src, sensors=("lidar",), collect=CollectParams(lidar_min_scans=10_000))["lidar"]
-    assert not r.ok and 50 < r.samples < 10_000 and "at least 10000 measurements" in r.reason
+    assert not r.ok and 50 < r.samples < 10_000 and "at least 10000 scans with the drone in the lidar plane" in r.reason
 
 
 def test_lidar_gives_no_offset_from_a_flight_that_barely_reaches_its_plane(offset_recording):
     # 2.5 s: the drone is in the scan plane in a handful of scans; no estimate rather than a guess
     with open_source(offset_recording) as src:
         r = motion_offsets(src, sensors=("lidar",))["lidar"]
-    assert not r.ok and r.samples < 10 and "at least 50 measurements" in r.reason
+    assert not r.ok and r.samples < 10 and "at least 50 scans with the drone in the lidar plane" in r.reason
     assert r.precision_ns == float("inf")

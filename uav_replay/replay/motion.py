@@ -289,7 +289,12 @@ def motion_offsets(source, *, sensors: Iterable[str] = ("thermal", "lidar"), tru
             mt = np.asarray(tracks.meas_t_ns.get(sensor, []), np.int64)
             mv = np.asarray(tracks.meas.get(sensor, []), np.float64).reshape(-1, 2)
             sensor_params = params
-        out[sensor] = estimate_motion_offset(mt, mv, ref[0], ref[1], params=sensor_params)
+        res = estimate_motion_offset(mt, mv, ref[0], ref[1], params=sensor_params)
+        if sensor == "lidar" and not res.ok and len(mt) < sensor_params.min_samples:
+            res = dataclasses.replace(res, reason=(
+                f"expected at least {sensor_params.min_samples} scans with the drone in the lidar plane, found "
+                f"{len(mt)}: too few to time the lidar (give [clock.hokuyo] offset_ms in the config)"))
+        out[sensor] = res
     return out
 
 
