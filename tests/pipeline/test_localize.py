@@ -6,7 +6,7 @@ import pytest
 from uav_replay.geometry import R_BODY_OPTICAL, intrinsics_from_fov, make_T, project, transform_points, invert_T
 from uav_replay.pipeline.localize import (DroneSize, FusionFilter, FusionMeasurement, LocalizeParams,
                                           PaperCalibration, WidthCalibration, WidthCalibrationParams,
-                                          finite_difference_velocity, has_drone_shape, localize_geometric,
+                                          finite_difference_velocity, localize_geometric,
                                           localize_paper, remove_motion_blur, shape_ratio)
 
 K = intrinsics_from_fov(640, 512, np.deg2rad(45.0))
@@ -53,18 +53,22 @@ def test_a_box_off_the_optical_axis_is_wider_and_the_range_allows_for_it():
 def test_a_box_of_the_drone_s_proportions_has_its_shape_and_a_partial_one_does_not():
     for p in (np.array([5.0, 0.7, 1.6]), np.array([4.0, 4.0 * np.tan(np.deg2rad(20.0)), 0.6])):
         box = _box_of(p)
-        assert shape_ratio(box, K=K, drone=DRONE) == pytest.approx(1.0, abs=2e-3)  # off the axis too
-        assert has_drone_shape(box, K=K, drone=DRONE)
+        q = shape_ratio(box, K=K, drone=DRONE)
+        assert q == pytest.approx(1.0, abs=2e-3)  # off the axis too
+        assert LocalizeParams().accepts_shape(q)
         c, w, h = (box[:2] + box[2:]) / 2, box[2] - box[0], box[3] - box[1]
         # the motors alone: a fifth of the width, half the height -> 0.4x the drone's proportions
         motors = np.r_[c - [w / 10, h / 4], c + [w / 10, h / 4]]
-        assert shape_ratio(motors, K=K, drone=DRONE) == pytest.approx(0.4, rel=1e-2)
-        assert not has_drone_shape(motors, K=K, drone=DRONE)
-        assert has_drone_shape(motors, K=K, drone=DRONE, params=LocalizeParams(max_shape_ratio=None))
+        q = shape_ratio(motors, K=K, drone=DRONE)
+        assert q == pytest.approx(0.4, rel=1e-2)
+        assert not LocalizeParams().accepts_shape(q)
+        assert LocalizeParams(max_shape_ratio=None).accepts_shape(q)
         # a quarter wider (the heading turning the rotors side-on) is still the drone
         wide = np.r_[c - [w * 0.625, h / 2], c + [w * 0.625, h / 2]]
-        assert shape_ratio(wide, K=K, drone=DRONE) == pytest.approx(1.25, rel=1e-2)
-        assert has_drone_shape(wide, K=K, drone=DRONE)
+        q = shape_ratio(wide, K=K, drone=DRONE)
+        assert q == pytest.approx(1.25, rel=1e-2)
+        assert LocalizeParams().accepts_shape(q) and LocalizeParams().accepts_shape(1 / q)
+        assert not LocalizeParams(max_shape_ratio=1.2).accepts_shape(q)
     with pytest.raises(ValueError, match="max_shape_ratio"):
         LocalizeParams(max_shape_ratio=0.8)
 

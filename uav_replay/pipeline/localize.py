@@ -88,6 +88,10 @@ class LocalizeParams:
         if self.max_shape_ratio is not None and not self.max_shape_ratio >= 1.0:
             raise ValueError(f"expected max_shape_ratio >= 1 or None, found {self.max_shape_ratio}")
 
+    def accepts_shape(self, ratio: float) -> bool:
+        """Whether a box of this :func:`shape_ratio` shows the whole drone (within ``max_shape_ratio``)."""
+        return self.max_shape_ratio is None or 1.0 / self.max_shape_ratio <= ratio <= self.max_shape_ratio
+
 
 @dataclass(frozen=True, slots=True)
 class GeometricEstimate:
@@ -128,15 +132,6 @@ def shape_ratio(box_xyxy_px: np.ndarray, *, K: np.ndarray, drone: DroneSize, obl
     zw = float(K[0][0]) * drone.width_m * kx / size[0]
     zh = float(K[1][1]) * drone.height_m * ky / size[1]
     return zh / zw
-
-
-def has_drone_shape(box_xyxy_px: np.ndarray, *, K: np.ndarray, drone: DroneSize,
-                    params: LocalizeParams = LocalizeParams()) -> bool:
-    """Whether the box's proportions are within ``params.max_shape_ratio`` of the drone's."""
-    if params.max_shape_ratio is None:
-        return True
-    q = shape_ratio(box_xyxy_px, K=K, drone=drone, oblique=params.oblique)
-    return 1.0 / params.max_shape_ratio <= q <= params.max_shape_ratio
 
 
 def localize_geometric(box_xyxy_px: np.ndarray, *, K: np.ndarray, T_world_cam: np.ndarray, drone: DroneSize,

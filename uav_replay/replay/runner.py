@@ -26,8 +26,8 @@ from uav_replay.pipeline.evaluate import Evaluator
 from uav_replay.pipeline.lidar import LidarBackground, LidarParams, LidarResult, segment_scan
 from uav_replay.pipeline.localize import (DroneSize, FusionFilter, FusionMeasurement, FusionParams, LocalizeParams,
                                           PaperCalibration, WidthCalibration, WidthCalibrationParams,
-                                          has_drone_shape, localize_geometric, localize_paper,
-                                          remove_motion_blur, shape_ratio)
+                                          localize_geometric, localize_paper, remove_motion_blur,
+                                          shape_ratio)
 from uav_replay.pipeline.modality import ModalityDecision, ModalityParams, ModalitySwitch
 from uav_replay.pipeline.thermal import (BackgroundParams, StaticHeatModel, StaticHeatParams, ThermalBackground,
                                          ThermalParams, ThermalResult, detect_thermal, roi_around_box)
@@ -509,12 +509,12 @@ class Runner:
                 box = remove_motion_blur(box, out.track.x_post[4:6], b.exposure.exposure_time_s)
             # A box without the drone's proportions (a thermal blob reduced to the motors) does not
             # show the whole drone either (LocalizeParams.max_shape_ratio).
-            drone = p.drone_thermal if b.camera == "thermal" else p.drone
-            if has_drone_shape(box, K=calib.K, drone=drone, params=p.localize):
+            q = shape_ratio(box, K=calib.K, drone=p.drone_thermal if b.camera == "thermal" else p.drone,
+                            oblique=p.localize.oblique)
+            if p.localize.accepts_shape(q):
                 self._localize(out, box, calib, T_world_rig)
             else:
                 self.not_localized[b.camera]["shape"] += 1
-                q = shape_ratio(box, K=calib.K, drone=drone, oblique=p.localize.oblique)
                 out.not_localized = f"shape ratio {q:.2f}"
             self._time("localize", t0, out)
         elif cut and calib is not None:
