@@ -26,10 +26,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from uav_replay.replay.batch import run_batch  # noqa: E402
-from uav_replay.replay.report import ReportData, write_report  # noqa: E402
-from uav_replay.replay.runner import RunParams  # noqa: E402
-from uav_replay.replay.simulate import load_scenario, simulate_to_file  # noqa: E402
+from uav_replay.app.batch import run_batch  # noqa: E402
+from uav_replay.app.report import ReportData, write_report  # noqa: E402
+from uav_replay.app.runner import RunParams  # noqa: E402
+from uav_replay.app.simulate import load_scenario, simulate_to_file  # noqa: E402
 
 
 def main() -> int:
@@ -53,7 +53,7 @@ def main() -> int:
         recs = [simulate_to_file(work / f"flight{i}.mcap", scn, seed=100 + i, duration_s=args.duration).path
                 for i in range(args.recordings)]
 
-        from uav_replay.viz.session import RunOutputs, run_recording
+        from uav_replay.app.session import RunOutputs, run_recording
 
         t0 = time.perf_counter()
         for i, r in enumerate(recs):  # what one job does, without Ray

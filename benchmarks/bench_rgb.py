@@ -27,10 +27,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from uav_replay.app.labels import LabelParams, iter_recording_labels  # noqa: E402
+from uav_replay.app.weights import load_detector  # noqa: E402
 from uav_replay.pipeline.rgb import RgbDetector, RgbParams, blown_out  # noqa: E402
-from uav_replay.replay.weights import load_detector  # noqa: E402
 from uav_replay.pipeline.rgb_train import TrainSample, evaluate_detector  # noqa: E402
-from uav_replay.replay.labels import LabelParams, iter_recording_labels  # noqa: E402
 
 
 def simulate(path: Path, *, seed: int, duration_s: float, scenario: str = "default") -> None:

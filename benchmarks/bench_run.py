@@ -161,8 +161,8 @@ def main() -> int:
         result["rgb_skipped"] = "no detector weights (pass --weights)"
         print("RGB mode skipped: no detector weights (pass --weights)", flush=True)
     # The sink's cost: the same thermal run in this process, with and without the Rerun sink.
-    from uav_replay.replay.runner import RunParams
-    from uav_replay.viz.session import RunOutputs, run_recording
+    from uav_replay.app.runner import RunParams
+    from uav_replay.app.session import RunOutputs, run_recording
 
     # Thermal-only (the sink's worst case: raw thermal images, the cheapest pipeline) and the
     # default RGB + thermal run (JPEG logged as-is beside the detector).

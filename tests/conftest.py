@@ -11,7 +11,7 @@ import pytest
 @pytest.fixture(scope="session")
 def sim_recording(tmp_path_factory) -> Path:
     """A 2.5 s default-scenario recording (seed 3): lit, with the dark segment at its end."""
-    from uav_replay.replay.simulate import load_scenario, simulate_to_file
+    from uav_replay.app.simulate import load_scenario, simulate_to_file
 
     path = tmp_path_factory.mktemp("sim") / "short.mcap"
     simulate_to_file(path, load_scenario("default", None), seed=3, duration_s=2.5)

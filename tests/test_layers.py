@@ -1,4 +1,4 @@
-"""The layering of STYLE.md, enforced: pure packages stay pure, heavy imports stay lazy."""
+"""The layering of STYLE.md, enforced: imports point down, pure packages stay pure, heavy imports stay lazy."""
 
 from __future__ import annotations
 
@@ -10,6 +10,12 @@ from pathlib import Path
 import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "uav_replay"
+
+# Each package's rank: a module may import its own package and packages of a lower rank, never a
+# sibling of the same rank (viz, replay and sim know nothing of each other) nor one above.
+# The root's modules (errors, geometry, the package itself) sit at the bottom.
+RANKS = {"cli": 6, "app": 5, "viz": 4, "replay": 4, "sim": 4, "pipeline": 3, "schemas": 2}
+ROOT_RANK = 1
 
 
 def _imports(path: Path) -> list[tuple[str, bool]]:
@@ -32,6 +38,7 @@ def _files(sub: str) -> list[Path]:
 @pytest.mark.parametrize("sub", ["pipeline", "sim"])
 def test_pure_packages_do_no_io(sub: str) -> None:
     forbidden = ("rerun", "mcap", "mcap_ros2", "tqdm", "uav_replay.replay", "uav_replay.viz", "uav_replay.cli",
+                 "uav_replay.app",
                  "time", "matplotlib")
     for f in _files(sub):
         for mod, _ in _imports(f):
@@ -69,3 +76,89 @@ def test_light_commands_start_without_torch_or_rerun() -> None:
             "print(sorted(k for k in ('torch', 'rerun') if k in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+def _package_of(module: str) -> str | None:
+    """``uav_replay.replay.clock`` -> ``replay``; a root module (``uav_replay.errors``) -> ``""``;
+    not ours -> None."""
+    parts = module.split(".")
+    if parts[0] != "uav_replay":
+        return None
+    if len(parts) > 1 and parts[1] in RANKS:
+        return parts[1]
+    return ""
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(PKG.parent).with_suffix("")
+    parts = list(rel.parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def test_every_package_has_a_rank() -> None:
+    subs = {p.name for p in PKG.iterdir() if p.is_dir() and (p / "__init__.py").is_file()}
+    assert subs == set(RANKS), f"packages without a rank, or ranks without a package: {subs ^ set(RANKS)}"
+
+
+def test_imports_point_down() -> None:
+    """Every import, lazy ones and type-only ones included, names its own package or a lower one."""
+    bad = []
+    for f in PKG.rglob("*.py"):
+        own = _package_of(_module_name(f))
+        if own == "":
+            continue  # errors, geometry, __init__: import nothing of ours but the root's own
+        for mod, _ in _imports(f):
+            pkg = _package_of(mod)
+            if pkg is None or pkg == own:
+                continue
+            rank = ROOT_RANK if pkg == "" else RANKS[pkg]
+            if rank >= RANKS[own]:
+                bad.append(f"{f.relative_to(PKG)} imports {mod} ({pkg} is not below {own})")
+    assert not bad, "\n".join(bad)
+
+
+def test_root_modules_import_nothing_of_ours() -> None:
+    for f in PKG.glob("*.py"):
+        for mod, _ in _imports(f):
+            assert _package_of(mod) is None, f"{f.name} imports {mod}"
+
+
+def test_no_import_cycles() -> None:
+    """No two modules reach each other through imports (lazy ones included: a cycle broken only by
+    importing inside a function is still a cycle in the design)."""
+    graph: dict[str, set[str]] = {}
+    names = {_module_name(f) for f in PKG.rglob("*.py")}
+    for f in PKG.rglob("*.py"):
+        deps = set()
+        for mod, _ in _imports(f):
+            while mod and mod not in names:  # ``from uav_replay.viz import paths`` names a package
+                mod = mod.rpartition(".")[0]
+            if mod and mod != _module_name(f) and mod.count(".") > 0:
+                deps.add(mod)
+        graph[_module_name(f)] = deps
+    for f in PKG.rglob("*.py"):  # ``from uav_replay.viz import paths``: the module, not the package
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                for a in node.names:
+                    sub = f"{node.module}.{a.name}"
+                    if sub in names:
+                        graph[_module_name(f)].add(sub)
+    for deps in graph.values():  # a package __init__ is reached by every import below it: not an edge
+        deps -= {m for m in deps if (PKG.parent / m.replace(".", "/") / "__init__.py").is_file()}
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(m: str) -> None:
+        state[m] = 1
+        stack.append(m)
+        for d in sorted(graph.get(m, ())):
+            if state.get(d) == 1:
+                raise AssertionError("import cycle: " + " -> ".join(stack[stack.index(d):] + [d]))
+            if d not in state:
+                visit(d)
+        stack.pop()
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m)

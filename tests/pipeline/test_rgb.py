@@ -8,11 +8,11 @@ import cv2
 import numpy as np
 import pytest
 
+from uav_replay.app.weights import default_weights_path, load_detector
 from uav_replay.errors import PipelineError
 from uav_replay.geometry import box_iou_xyxy
-from uav_replay.pipeline.rgb import (RgbArch, RgbDetector, RgbParams, build_model, choose_candidate,
-                                     blown_out, make_weights_payload, normalise_exposure, search_window)
-from uav_replay.replay.weights import default_weights_path, load_detector
+from uav_replay.pipeline.rgb import (RgbArch, RgbDetector, RgbParams, blown_out, build_model, choose_candidate,
+                                     make_weights_payload, normalise_exposure, search_window)
 
 
 @pytest.fixture(scope="session")
@@ -144,8 +144,8 @@ def fresh_lit_frames(tmp_path_factory: pytest.TempPathFactory) -> list:
     """Lit frames (ISO < 6400) with the drone visible (< 50 % hidden, not blown out) of a 3 s default
     recording, seed 4242 (never used for training), every 6th frame. The 3 s hold a lights-off:
     some frames are nearly black while the auto-exposure catches up."""
-    from uav_replay.replay.labels import LabelParams, iter_recording_labels
-    from uav_replay.replay.simulate import load_scenario, simulate_to_file
+    from uav_replay.app.labels import LabelParams, iter_recording_labels
+    from uav_replay.app.simulate import load_scenario, simulate_to_file
 
     path = tmp_path_factory.mktemp("rgb") / "fresh_s4242.mcap"
     simulate_to_file(path, load_scenario("default"), seed=4242, duration_s=3.0)

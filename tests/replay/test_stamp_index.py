@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pytest
 
-import uav_replay.replay.clock as clock_mod
+import uav_replay.replay.stamp_index as stamp_mod
 from uav_replay.replay.check import check_recording
 from uav_replay.replay.clock import estimate_clock
 from uav_replay.replay.source import open_source
@@ -19,13 +19,13 @@ from uav_replay.replay.stamp_index import ENV, StampCache, read_stamp_index, sta
 def passes(monkeypatch):
     """Counts the passes over a recording (calls of ``iter_stamps``)."""
     n = [0]
-    real = clock_mod.iter_stamps
+    real = stamp_mod.iter_stamps
 
     def counted(*a, **k):
         n[0] += 1
         return real(*a, **k)
 
-    monkeypatch.setattr(clock_mod, "iter_stamps", counted)
+    monkeypatch.setattr(stamp_mod, "iter_stamps", counted)
     return n
 
 
@@ -163,8 +163,8 @@ def test_a_window_is_read_alone_unless_the_whole_index_is_at_hand(rec, tmp_path,
 
 
 def test_a_second_run_says_its_stamps_came_from_the_cache(rec, tmp_path, monkeypatch, passes) -> None:
-    from uav_replay.replay.runner import RunParams
-    from uav_replay.viz.session import RunOutputs, run_recording
+    from uav_replay.app.runner import RunParams
+    from uav_replay.app.session import RunOutputs, run_recording
 
     monkeypatch.setenv(ENV, str(tmp_path / "cache"))
     runs = [run_recording(rec, params=RunParams(passthrough=True), outputs=RunOutputs(rrd=None, report_dir=None),

@@ -1,4 +1,4 @@
-"""``viz.review`` / ``viz.rrd`` / ``viz.session`` cost cuts: every per-frame entity sent as columns, an
+"""``viz.review`` / ``viz.rrd`` / ``app.session`` cost cuts: every per-frame entity sent as columns, an
 empty row only after something was shown, the clock fitted from the check's stamps. Read back with
 the Rerun SDK."""
 
@@ -10,10 +10,10 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from uav_replay.replay.runner import Runner, RunParams
+from uav_replay.app.runner import Runner, RunParams
+from uav_replay.app.session import RunOutputs, run_recording
 from uav_replay.replay.source import open_source
 from uav_replay.viz import paths, readback, rrd
-from uav_replay.viz.session import RunOutputs, run_recording
 
 THERMAL_ONLY = RunParams(cameras=("thermal",))
 

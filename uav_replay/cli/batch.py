@@ -43,7 +43,7 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from uav_replay.cli.run import params_from_args
-    from uav_replay.replay.batch import load_sweep, run_batch
+    from uav_replay.app.batch import load_sweep, run_batch
 
     base = params_from_args(args)
     sets = load_sweep(args.sweep, base=base) if args.sweep else None

@@ -76,7 +76,7 @@ def _print_text(report) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from uav_replay.replay.check import check_recording
-    from uav_replay.replay.config import check_params, load_config
+    from uav_replay.app.config import check_params, load_config
     from uav_replay.replay.source import open_source
 
     config = load_config(args.config)
@@ -87,11 +87,11 @@ def run(args: argparse.Namespace) -> int:
         report = check_recording(src, params=params, contract=config.contract, recording=name)
         motion = None
         if args.motion:
-            from uav_replay.replay.motion import motion_offsets
+            from uav_replay.app.offsets import motion_offsets
 
             sensors, detector = ("thermal", "lidar"), None
             if args.weights or _shipped_rgb_weights():  # the RGB detector (imports torch: seconds)
-                from uav_replay.replay.weights import load_detector
+                from uav_replay.app.weights import load_detector
 
                 sensors, detector = ("rgb",) + sensors, load_detector(args.weights)
             motion = motion_offsets(src, sensors=sensors, detector=detector)

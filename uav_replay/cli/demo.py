@@ -29,9 +29,9 @@ def run(args: argparse.Namespace) -> int:
 
     from uav_replay.cli import info as info_cmd
     from uav_replay.replay.check import check_recording
-    from uav_replay.replay.simulate import load_scenario, simulate_to_file
+    from uav_replay.app.simulate import load_scenario, simulate_to_file
     from uav_replay.replay.source import open_source
-    from uav_replay.viz.session import RunOutputs, run_recording
+    from uav_replay.app.session import RunOutputs, run_recording
 
     folder = Path(args.dir)
     folder.mkdir(parents=True, exist_ok=True)
@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"timestamp check: {'PASS' if report.passed else 'FAIL'} ({len(report.problems)} problems; "
           f"`uav-replay check {mcap}` for the full report)")
     out = folder / "demo.rrd"
-    from uav_replay.replay.runner import RunParams
+    from uav_replay.app.runner import RunParams
 
     result = run_recording(mcap, params=RunParams(), outputs=RunOutputs(rrd=out, report_dir=folder / "demo_report"),
                            progress=not args.no_progress)

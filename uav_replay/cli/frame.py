@@ -31,9 +31,9 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     from uav_replay.cli.run import params_from_args
     from uav_replay.replay.clock import estimate_clock
-    from uav_replay.replay.config import load_config
-    from uav_replay.replay.frame_dump import find_frame, write_frame_artifacts
-    from uav_replay.replay.runner import Runner
+    from uav_replay.app.config import load_config
+    from uav_replay.app.frame_dump import find_frame, write_frame_artifacts
+    from uav_replay.app.runner import Runner
     from uav_replay.replay.source import open_source
     from uav_replay.viz import rrd
     from uav_replay.viz.blueprint import review_blueprint

@@ -62,12 +62,12 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def params_from_args(args: argparse.Namespace):
-    """Turn parsed arguments into :class:`~uav_replay.replay.runner.RunParams`."""
+    """Turn parsed arguments into :class:`~uav_replay.app.runner.RunParams`."""
     from dataclasses import replace
 
     from uav_replay.pipeline.lidar import LidarParams
     from uav_replay.pipeline.modality import ModalityParams
-    from uav_replay.replay.runner import RunParams
+    from uav_replay.app.runner import RunParams
 
     cameras = tuple(c.strip() for c in args.cameras.split(",") if c.strip())
     bad = [c for c in cameras if c not in ("rgb", "thermal")]
@@ -113,7 +113,7 @@ def _check_writable(path: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from uav_replay.viz.session import RunOutputs, run_recording
+    from uav_replay.app.session import RunOutputs, run_recording
 
     rec_paths = args.recording if len(args.recording) > 1 else args.recording[0]
     first = Path(args.recording[0])

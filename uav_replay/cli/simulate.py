@@ -27,7 +27,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from uav_replay.errors import UsageError
-    from uav_replay.replay.simulate import load_scenario, load_trajectory, simulate_to_file
+    from uav_replay.app.simulate import load_scenario, load_trajectory, simulate_to_file
 
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration: expected > 0 s, found {args.duration}")

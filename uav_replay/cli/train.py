@@ -1,6 +1,6 @@
 """``uav-replay train``: train the RGB detector from recordings and/or labelled image folders.
 
-Labels come from :mod:`uav_replay.replay.labels` (VICON projected for recordings; YOLO or VOC
+Labels come from :mod:`uav_replay.app.labels` (VICON projected for recordings; YOLO or VOC
 for folders); the loop is :func:`uav_replay.pipeline.rgb_train.train_detector`. The weights are
 written atomically (temporary file + rename); a checkpoint ``WEIGHTS.pt.checkpoint`` is kept
 every ``--checkpoint-every`` steps while training and removed at the end.
@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
 
     from uav_replay.pipeline.rgb import RgbArch, make_weights_payload
     from uav_replay.pipeline.rgb_train import TrainParams, train_detector
-    from uav_replay.replay.labels import LabelParams, iter_labels
+    from uav_replay.app.labels import LabelParams, iter_labels
 
     out: Path = args.output
     if out.exists() and not args.force:

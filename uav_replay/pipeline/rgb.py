@@ -335,7 +335,7 @@ def make_weights_payload(arch: RgbArch, state_dict: dict[str, Any], info: dict[s
 
 class RgbDetector:
     """A loaded detector. Build with :meth:`from_state`; from a weights file with
-    :func:`uav_replay.replay.weights.load_detector`.
+    :func:`uav_replay.app.weights.load_detector`.
 
     Not thread-safe (one torch model); call :meth:`detect` once per frame.
     """

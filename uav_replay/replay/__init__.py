@@ -1,1 +1,2 @@
-"""Files and time: MCAP source and writer, common clock, sync, player, check, simulate."""
+"""Files and time: MCAP reading (mcap_io, source, decode, recover, prefetch), writing (writer),
+the stamps of every message (stamp_index), the common clock (clock), sync, player and check."""

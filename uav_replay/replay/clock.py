@@ -27,14 +27,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import TYPE_CHECKING, Any, Iterable, Iterator, Mapping
+from typing import Mapping
 
 import numpy as np
 
+from uav_replay.replay.stamp_index import StampCache, stamp_index
 from uav_replay.schemas.contract import DEFAULT_CONTRACT, SENSOR_HOST, SENSOR_VICON, Contract, Role
 
-if TYPE_CHECKING:  # a type only: stamp_index reads the stamps through iter_stamps here
-    from uav_replay.replay.stamp_index import StampCache
 
 # Streams whose stamps feed a clock fit: the periodic sensor streams (no CameraInfo, truth, tf).
 FIT_ROLES: tuple[Role, ...] = (Role.RGB_IMAGE, Role.RGB_EXPOSURE, Role.THERMAL_IMAGE, Role.LIDAR,
@@ -431,20 +430,10 @@ def clock_from_samples(samples: Mapping[str, tuple[np.ndarray, np.ndarray]], *, 
     return ClockModel(mode, fits, contract, t_ref_ns)
 
 
-def iter_stamps(source, topics: Iterable[str] | None = None, start_ns: int | None = None,
-                end_ns: int | None = None) -> Iterator[tuple[Any, int | None]]:
-    """``(raw message, header stamp ns or None)`` in log-time order, reading only the first
-    :data:`~uav_replay.replay.decode.STAMP_HEAD_BYTES` of each payload (no image is copied)."""
-    from uav_replay.replay.decode import STAMP_HEAD_BYTES, stamp_ns_of
-
-    for raw in source.iter_raw(topics, start_ns, end_ns, payload_head=STAMP_HEAD_BYTES):
-        yield raw, stamp_ns_of(raw)
-
-
 def estimate_clock(source, *, mode: TimeMode = TimeMode.CORRECTED, contract: Contract | None = None,
                    overrides: Mapping[str, ClockOverride] | None = None, params: ClockParams = ClockParams(),
                    start_ns: int | None = None, end_ns: int | None = None,
-                   t_ref_ns: int | None = None, cache: "StampCache | bool | None" = True) -> ClockModel:
+                   t_ref_ns: int | None = None, cache: StampCache | bool | None = True) -> ClockModel:
     """Estimate every sensor's clock from a :class:`~uav_replay.replay.source.Source` (one pass,
     or none when the recording's stamps are held or cached: see
     :func:`~uav_replay.replay.stamp_index.stamp_index` for ``cache``).
@@ -458,8 +447,6 @@ def estimate_clock(source, *, mode: TimeMode = TimeMode.CORRECTED, contract: Con
     contract = contract or getattr(source, "contract", None) or DEFAULT_CONTRACT
     if mode is not TimeMode.CORRECTED:
         return ClockModel(mode, {}, contract, int(t_ref_ns or 0))
-    from uav_replay.replay.stamp_index import stamp_index
-
     topics = fit_topics(contract)
     arrays = stamp_index(source, cache, start_ns=start_ns, end_ns=end_ns).window(topics, start_ns, end_ns)
     samples, first = pooled_samples(arrays, topics)

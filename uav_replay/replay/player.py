@@ -21,7 +21,8 @@ from typing import Callable, Iterable, Iterator
 
 from uav_replay.errors import UsageError
 from uav_replay.replay.clock import ClockModel
-from uav_replay.replay.sync import DEFAULT_HORIZON_NS, DEFAULT_SLOP_NS, Bundle, iter_bundles
+from uav_replay.replay.sync import DEFAULT_HORIZON_NS, DEFAULT_SLOP_NS, iter_bundles
+from uav_replay.schemas.bundle import Bundle
 
 # Integers with at least this many digits are absolute nanoseconds, not seconds (1e12 ns ~ 17 min).
 _ABS_NS_DIGITS = 13

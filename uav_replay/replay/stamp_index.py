@@ -28,11 +28,12 @@ import tempfile
 from array import array
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Mapping
+from typing import Any, Iterable, Iterator, Mapping
 
 import numpy as np
 
 import uav_replay
+from uav_replay.replay.decode import STAMP_HEAD_BYTES, stamp_ns_of
 
 FORMAT = 1  # bump when what the arrays mean changes
 ENV = "UAV_REPLAY_CACHE"
@@ -70,11 +71,17 @@ class StampIndex:
         return out
 
 
+def iter_stamps(source, topics: Iterable[str] | None = None, start_ns: int | None = None,
+                end_ns: int | None = None) -> Iterator[tuple[Any, int | None]]:
+    """``(raw message, header stamp ns or None)`` in log-time order, reading only the first
+    :data:`~uav_replay.replay.decode.STAMP_HEAD_BYTES` of each payload (no image is copied)."""
+    for raw in source.iter_raw(topics, start_ns, end_ns, payload_head=STAMP_HEAD_BYTES):
+        yield raw, stamp_ns_of(raw)
+
+
 def read_stamp_index(source, start_ns: int | None = None, end_ns: int | None = None) -> StampIndex:
     """One pass over ``source`` (or its log-time window ``[start_ns, end_ns)``): every message's
-    log time and header stamp (see :func:`~uav_replay.replay.clock.iter_stamps`), nothing cached."""
-    from uav_replay.replay.clock import iter_stamps
-
+    log time and header stamp (see :func:`iter_stamps`), nothing cached."""
     logs: dict[str, array] = {}
     stamps: dict[str, array] = {}
     for raw, s in iter_stamps(source, None, start_ns, end_ns):

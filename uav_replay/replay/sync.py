@@ -1,6 +1,6 @@
 """Synchronised bundles keyed on camera frames, streamed from a source with bounded buffers.
 
-For each camera frame (RGB or thermal) a :class:`Bundle` holds the frame, its common-clock time
+For each camera frame (RGB or thermal) a :class:`~uav_replay.schemas.bundle.Bundle` holds the frame, its common-clock time
 ``t_ns`` (:class:`~uav_replay.replay.clock.ClockModel`), the nearest lidar scan within ``slop_ns``,
 the VICON drone and rig poses interpolated at ``t_ns`` (linear position, slerp rotation), the
 ISO in force (latest exposure whose stamp is at or before the frame's; both on the iPhone clock),
@@ -24,8 +24,9 @@ from typing import Any, Iterator
 import numpy as np
 
 from uav_replay.replay.clock import ClockModel
+from uav_replay.schemas.bundle import Bundle
 from uav_replay.schemas.contract import DEFAULT_CONTRACT, Contract, Role
-from uav_replay.schemas.records import (CameraInfoRecord, ExposureRecord, Record, ScanRecord, TransformRecord,
+from uav_replay.schemas.records import (CameraInfoRecord, ExposureRecord, ScanRecord, TransformRecord,
                                         TransformsRecord, TruthBoxesRecord)
 
 CAMERA_ROLES: dict[str, tuple[Role, Role, Role]] = {
@@ -35,39 +36,6 @@ CAMERA_ROLES: dict[str, tuple[Role, Role, Role]] = {
 DEFAULT_SLOP_NS = 12_500_000       # half a 40 Hz scan period
 DEFAULT_HORIZON_NS = 500_000_000   # how late (log time) a partner may arrive after its frame
 MAX_POSE_GAP_NS = 100_000_000      # no interpolation across a VICON gap longer than this
-
-
-@dataclass(frozen=True, slots=True)
-class Bundle:
-    """One camera frame with everything matched to it.
-
-    :param camera: ``"rgb"`` or ``"thermal"``. :param index: frame number of this camera, from 0.
-    :param t_ns: the frame's time on the common clock (the clock model's mode), ns.
-    :param frame: the image record (CompressedImageRecord / RawImageRecord; not decoded).
-    :param scan: nearest lidar scan with ``|t_scan - t_ns| <= slop``, else None;
-        ``scan_dt_ns = t_scan - t_ns``.
-    :param T_world_drone: / :param T_world_rig: VICON poses interpolated at ``t_ns``
-        (``stamp_ns = t_ns``), None outside VICON coverage or across a VICON gap.
-    :param iso: ISO of the exposure in force (RGB only), None when none precedes the frame.
-    :param truth: truth boxes whose stamp equals the frame's, None if the recording has none.
-    """
-
-    camera: str
-    index: int
-    topic: str
-    t_ns: int
-    stamp_ns: int
-    log_time_ns: int
-    frame: Record = field(repr=False)
-    scan: ScanRecord | None = field(repr=False, default=None)
-    scan_dt_ns: int | None = None
-    T_world_drone: TransformRecord | None = field(repr=False, default=None)
-    T_world_rig: TransformRecord | None = field(repr=False, default=None)
-    iso: float | None = None
-    exposure: ExposureRecord | None = field(repr=False, default=None)
-    camera_info: CameraInfoRecord | None = field(repr=False, default=None)
-    tf_static: TransformsRecord | None = field(repr=False, default=None)
-    truth: TruthBoxesRecord | None = field(repr=False, default=None)
 
 
 @dataclass(slots=True)

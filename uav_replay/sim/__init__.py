@@ -1,5 +1,5 @@
 """The simulated rig: scene, drone, sensor models, clock faults. Pure: it yields records and
-planned log times; ``replay/simulate.py`` writes them to MCAP.
+planned log times; ``app/simulate.py`` writes them to MCAP.
 
 ``simulate_messages(scenario, seed=, duration_s=, trajectory=)`` is the entry point (see
 :mod:`uav_replay.sim.rig_sim`); :class:`SimScene` renders single frames for any pose. They are

@@ -1,4 +1,4 @@
-"""Log a run's :class:`~uav_replay.replay.runner.FrameResult` stream into a Rerun recording.
+"""Log a run's :class:`~uav_replay.pipeline.frame.FrameResult` stream into a Rerun recording.
 
 One function per thing logged, called in order by :func:`log_frame`; ``run`` and ``frame`` share
 them, so the single-frame ``.rrd`` of ``frame`` holds exactly what ``run`` logged for that frame.
@@ -10,7 +10,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from uav_replay.replay.runner import FrameResult, Runner
+from uav_replay.pipeline.frame import FrameResult, RigCalibration
 from uav_replay.schemas.records import CompressedImageRecord, RawImageRecord
 from uav_replay.viz import paths, rrd
 
@@ -26,9 +26,9 @@ class ReviewLogger:
     what the viewer displays at any time is the same, the row per empty entity per frame is not.
     """
 
-    def __init__(self, rec, runner: Runner, *, images: bool = True) -> None:
+    def __init__(self, rec, rig: RigCalibration, *, images: bool = True) -> None:
         self.rec = rec
-        self.runner = runner
+        self.rig = rig
         self.images = images
         self.cols = rrd.Columns(rec)
         self._shown: set[str] = set()  # entities whose latest logged value is non-empty
@@ -41,7 +41,7 @@ class ReviewLogger:
 
     def log_static(self, fr: FrameResult) -> None:
         """Calibration of this frame's camera (and the rig / lidar mount), once each."""
-        calib = self.runner.calibration(fr.camera)
+        calib = self.rig.calibration(fr.camera)
         if fr.camera not in self._static_done and calib is not None:
             rrd.log_camera_calibration(self.rec, fr.camera, K=calib.K, width_px=calib.width, height_px=calib.height,
                                        T_rig_cam=calib.T_rig_cam)
@@ -51,8 +51,8 @@ class ReviewLogger:
 
             T = make_T(fr.bundle.T_world_rig.rotation_xyzw, fr.bundle.T_world_rig.translation_m)
             rrd.log_rig_pose(self.rec, T)
-            if self.runner.T_rig_lidar is not None:
-                rrd.log_lidar_mount(self.rec, self.runner.T_rig_lidar)
+            if self.rig.T_rig_lidar is not None:
+                rrd.log_lidar_mount(self.rec, self.rig.T_rig_lidar)
             self._rig_done = True
 
     def log_image(self, fr: FrameResult) -> None:
@@ -98,7 +98,7 @@ class ReviewLogger:
             return
         th = fr.thermal
         x1, y1, x2, y2 = (int(v) for v in th.roi_xyxy_px)
-        calib = self.runner.calibration("thermal")
+        calib = self.rig.calibration("thermal")
         h, w = (calib.height, calib.width) if calib is not None else (y2, x2)
         full = np.zeros((h, w), np.uint8)
         full[y1:y2, x1:x2] = th.mask[: y2 - y1, : x2 - x1]
@@ -117,7 +117,7 @@ class ReviewLogger:
     def log_positions(self, fr: FrameResult) -> None:
         if fr.truth_m is not None:
             rrd.log_point(self.cols, paths.VICON_DRONE, fr.truth_m)
-            if fr.camera == self.runner.cameras[0]:
+            if fr.camera == self.rig.cameras[0]:
                 self.truth_track.append(fr.truth_m)
         if fr.position_m is not None:
             rrd.log_point(self.cols, paths.estimate_path(fr.camera), fr.position_m)

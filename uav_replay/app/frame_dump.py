@@ -1,7 +1,7 @@
 """Every intermediate of every stage for one frame, as PNGs and one JSON (``uav-replay frame``).
 
 The frame is reached by replaying from the start of the window through the same
-:class:`~uav_replay.replay.runner.Runner` that ``run`` uses, so the tracker, lidar background and
+:class:`~uav_replay.app.runner.Runner` that ``run`` uses, so the tracker, lidar background and
 fusion state - and therefore every number written here - equal what ``run`` logged for that frame.
 """
 
@@ -15,8 +15,9 @@ from typing import Any
 import cv2
 import numpy as np
 
+from uav_replay.app.runner import Runner
 from uav_replay.errors import UsageError
-from uav_replay.replay.runner import FrameResult, Runner
+from uav_replay.pipeline.frame import FrameResult
 from uav_replay.schemas.records import CompressedImageRecord, RawImageRecord
 
 

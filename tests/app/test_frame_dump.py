@@ -6,8 +6,8 @@ import json
 
 import numpy as np
 
+from uav_replay.app.runner import Runner, RunParams
 from uav_replay.cli.main import main
-from uav_replay.replay.runner import Runner, RunParams
 from uav_replay.replay.source import open_source
 from uav_replay.viz import paths, readback
 

@@ -15,14 +15,16 @@ evaluation against VICON and the truth boxes.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any, Iterator
 
 import numpy as np
 
+from uav_replay.app.report import ReportData, Series
 from uav_replay.errors import MissingStreamError
 from uav_replay.geometry import invert_T, make_T, transform_points
 from uav_replay.pipeline.evaluate import Evaluator
+from uav_replay.pipeline.frame import CameraCalibration, FrameResult, LidarFrame
 from uav_replay.pipeline.lidar import LidarBackground, LidarParams, LidarResult, segment_scan
 from uav_replay.pipeline.localize import (DroneSize, FusionFilter, FusionMeasurement, FusionParams, LocalizeParams,
                                           PaperCalibration, WidthCalibration, WidthCalibrationParams,
@@ -30,12 +32,12 @@ from uav_replay.pipeline.localize import (DroneSize, FusionFilter, FusionMeasure
                                           shape_ratio)
 from uav_replay.pipeline.modality import ModalityDecision, ModalityParams, ModalitySwitch
 from uav_replay.pipeline.thermal import (BackgroundParams, StaticHeatModel, StaticHeatParams, ThermalBackground,
-                                         ThermalParams, ThermalResult, detect_thermal, roi_around_box)
-from uav_replay.pipeline.track import BoxTracker, TrackerInput, TrackerOutput, TrackerParams
+                                         ThermalParams, detect_thermal, roi_around_box)
+from uav_replay.pipeline.track import BoxTracker, TrackerInput, TrackerParams
 from uav_replay.replay.clock import ClockModel, TimeMode, estimate_clock
 from uav_replay.replay.prefetch import prefetch
-from uav_replay.replay.report import ReportData, Series
-from uav_replay.replay.sync import Bundle, iter_bundles
+from uav_replay.replay.sync import iter_bundles
+from uav_replay.schemas.bundle import Bundle
 from uav_replay.schemas.contract import FRAME_FLIR, FRAME_HOKUYO, FRAME_IPHONE, Role
 from uav_replay.schemas.records import CompressedImageRecord, RawImageRecord, TransformRecord
 
@@ -112,53 +114,6 @@ class RunParams:
             raise ValueError(f"expected method 'geometric' or 'paper', found {self.method!r}")
 
 
-@dataclass(slots=True)
-class LidarFrame:
-    """One processed scan: points in the lidar frame and the clusters found."""
-
-    stamp_ns: int
-    points_lidar_m: np.ndarray  # (N, 3) valid returns only
-    cluster_ids: np.ndarray  # (N,) int, -1 = not in a cluster
-    result: LidarResult
-    centres_world_m: np.ndarray  # (K, 3)
-
-
-@dataclass(slots=True)
-class FrameResult:
-    """Everything computed for one camera frame (the unit ``run`` logs and ``frame`` dumps).
-
-    Boxes are ``[x1, y1, x2, y2]`` px in the full image; positions are world frame, m.
-    """
-
-    camera: str
-    index: int
-    t_ns: int
-    bundle: Bundle = field(repr=False)
-    modality: ModalityDecision | None = None
-    active: bool = False  # this camera's modality is the one in use
-    candidates_xyxy_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
-    candidate_scores: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    detection_xyxy_px: np.ndarray | None = None
-    detection_score: float = 0.0
-    track: TrackerOutput | None = None
-    truth_xyxy_px: np.ndarray | None = None
-    truth_visible: bool = False
-    thermal: ThermalResult | None = field(default=None, repr=False)
-    rgb: Any = field(default=None, repr=False)
-    lidar: LidarFrame | None = None
-    lidar_is_new: bool = False
-    estimate: Any = None  # GeometricEstimate
-    paper: Any = None  # PaperEstimate
-    position_m: np.ndarray | None = None  # this camera's estimate (headline method)
-    fused_m: np.ndarray | None = None
-    truth_m: np.ndarray | None = None
-    latency_ms: dict[str, float] = field(default_factory=dict)
-    segments: tuple[str, ...] = ()
-    # why this frame's box was not localized: "edge" (cut by the frame) or "shape ratio 0.42"
-    # (not the drone's proportions, LocalizeParams.max_shape_ratio); None: localized, or no box
-    not_localized: str | None = None
-
-
 @dataclass(frozen=True, slots=True)
 class _Frame:
     """A decoded camera frame; ``reduce`` > 1: decoded at 1/reduce resolution (RGB whole-frame search)."""
@@ -169,14 +124,6 @@ class _Frame:
 
 def _pose_T(rec: TransformRecord) -> np.ndarray:
     return make_T(rec.rotation_xyzw, rec.translation_m)
-
-
-@dataclass(slots=True)
-class _Calib:
-    K: np.ndarray
-    width: int
-    height: int
-    T_rig_cam: np.ndarray
 
 
 class Runner:
@@ -221,7 +168,7 @@ class Runner:
         self.not_localized: dict[str, dict[str, int]] = {"rgb": {"edge": 0, "shape": 0}, "thermal": {"edge": 0, "shape": 0}}
         self.report = ReportData(summary={}, series={s: Series() for s in ("rgb", "thermal", "fused")})
         self.trajectories: dict[str, list[np.ndarray]] = {"truth": [], "rgb": [], "thermal": [], "fused": []}
-        self._calib: dict[str, _Calib] = {}
+        self._calib: dict[str, CameraCalibration] = {}
         self._T_rig_lidar: np.ndarray | None = None
         self._last_t: dict[str, int] = {}
         self._fusion_t: int | None = None
@@ -244,7 +191,7 @@ class Runner:
     def detector(self):
         if self._detector is None:
             from uav_replay.pipeline.rgb import RgbParams
-            from uav_replay.replay.weights import load_detector
+            from uav_replay.app.weights import load_detector
 
             # One torch thread: the other core decodes ahead (prefetch) and runs the rest of the
             # pipeline; two intra-op threads on two busy cores measured 4-7x slower per call.
@@ -252,7 +199,7 @@ class Runner:
             self._detector = load_detector(self.params.weights, params=params)
         return self._detector
 
-    def _calibration(self, b: Bundle) -> _Calib | None:
+    def _calibration(self, b: Bundle) -> CameraCalibration | None:
         cam = b.camera
         if cam in self._calib:
             return self._calib[cam]
@@ -266,11 +213,11 @@ class Runner:
                 self._T_rig_lidar = _pose_T(tf)
         if T_rig_cam is None:
             return None
-        c = _Calib(np.asarray(b.camera_info.k, float), b.camera_info.width, b.camera_info.height, T_rig_cam)
+        c = CameraCalibration(np.asarray(b.camera_info.k, float), b.camera_info.width, b.camera_info.height, T_rig_cam)
         self._calib[cam] = c
         return c
 
-    def calibration(self, camera: str) -> _Calib | None:
+    def calibration(self, camera: str) -> CameraCalibration | None:
         return self._calib.get(camera)
 
     @property
@@ -555,7 +502,7 @@ class Runner:
             centres_w = np.zeros((0, 3))
         return LidarFrame(scan.stamp_ns, pts[valid], ids[valid], res, centres_w)
 
-    def _localize(self, out: FrameResult, box: np.ndarray, calib: _Calib, T_world_rig: np.ndarray) -> None:
+    def _localize(self, out: FrameResult, box: np.ndarray, calib: CameraCalibration, T_world_rig: np.ndarray) -> None:
         p = self.params
         T_world_cam = T_world_rig @ calib.T_rig_cam
         lidar_pt = None
@@ -597,7 +544,7 @@ class Runner:
         else:
             out.position_m = np.asarray(est.position_world_m, float)
 
-    def _evaluate(self, out: FrameResult, calib: _Calib | None, T_world_rig: np.ndarray | None) -> None:
+    def _evaluate(self, out: FrameResult, calib: CameraCalibration | None, T_world_rig: np.ndarray | None) -> None:
         t_s = (out.t_ns - (self.t0_ns or 0)) / 1e9
         truth = out.truth_m
         if truth is not None and out.camera == self.cameras[0]:

@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from uav_replay.replay.motion import collect_tracks, motion_offsets, reference_tracks
+from uav_replay.app.offsets import collect_tracks, motion_offsets, reference_tracks
 from uav_replay.replay.source import open_source
 from uav_replay.sim.scenario import ClockParams, Clocks, Scenario
 
@@ -15,7 +15,7 @@ FLIR_OFFSET_MS = 30.0
 @pytest.fixture(scope="session")
 def offset_recording(tmp_path_factory):
     """2.5 s, seed 7, thermal stamps 30 ms ahead of capture (latency floor 8 ms, unobservable by check)."""
-    from uav_replay.replay.simulate import simulate_to_file
+    from uav_replay.app.simulate import simulate_to_file
 
     sc = replace(Scenario(), clock=Clocks(flir=ClockParams(FLIR_OFFSET_MS, -15.0, 8.0, 1.5),
                                           hokuyo=ClockParams(-20.0, 5.0, 2.0, 0.4)))
@@ -62,7 +62,7 @@ def test_unknown_sensor_is_refused(offset_recording):
 
 def test_motion_offsets_become_clock_overrides(offset_recording):
     from uav_replay.replay.clock import ClockOverride, estimate_clock
-    from uav_replay.replay.motion import clock_overrides_from_motion
+    from uav_replay.app.offsets import clock_overrides_from_motion
 
     with open_source(offset_recording) as src:
         res = motion_offsets(src, sensors=("thermal",), truth_boxes=True)
@@ -100,7 +100,7 @@ HOKUYO_OFFSET_MS = -20.0
 def lidar_recording(tmp_path_factory):
     """30 s of the default flight (small images: only the lidar is measured here), lidar stamps
     20 ms behind capture. The drone is in the scan plane in ~400 scans, in several passes."""
-    from uav_replay.replay.simulate import simulate_to_file
+    from uav_replay.app.simulate import simulate_to_file
 
     base = Scenario()
     sc = replace(base, clock=Clocks(hokuyo=ClockParams(HOKUYO_OFFSET_MS, 5.0, 2.0, 0.4)),
@@ -120,7 +120,7 @@ def test_lidar_bearing_recovers_the_offset_within_6_ms(lidar_recording):
 
 
 def test_lidar_offset_needs_enough_scans_in_its_plane(lidar_recording):
-    from uav_replay.replay.motion import CollectParams
+    from uav_replay.app.offsets import CollectParams
 
     with open_source(lidar_recording) as src:
         r = motion_offsets(src, sensors=("lidar",), collect=CollectParams(lidar_min_scans=10_000))["lidar"]

@@ -15,11 +15,11 @@ removes partial folders left by a killed batch. A job that raises, or whose work
 retried once by Ray (``max_retries=1, retry_exceptions=True``); if it fails again it is listed in
 ``failed.json`` and the batch goes on.
 
-Parameter precedence (lowest to highest): :class:`~uav_replay.replay.runner.RunParams` defaults,
+Parameter precedence (lowest to highest): :class:`~uav_replay.app.runner.RunParams` defaults,
 the command line's run options (the ``base`` params), the sweep set's keys.
 
 Nothing here imports rerun or Ray at module level: the job function (:func:`run_job`) calls
-:func:`uav_replay.viz.session.run_recording` inside the worker, and Ray is imported by
+:func:`uav_replay.app.session.run_recording` inside the worker, and Ray is imported by
 :func:`run_batch` only.
 """
 
@@ -37,9 +37,9 @@ from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
+from uav_replay.app.config import read_toml
+from uav_replay.app.runner import RunParams
 from uav_replay.errors import ReplayError, UsageError
-from uav_replay.replay.config import read_toml
-from uav_replay.replay.runner import RunParams
 
 BOOKKEEPING_DIR = ".batch"
 PARTIAL_MARK = ".partial-"
@@ -283,8 +283,8 @@ def run_job(job: BatchJob) -> JobOutcome:
 
     :raises ReplayError: the run was interrupted; any error of the run itself passes through.
     """
-    from uav_replay.replay.report import ReportData, write_report
-    from uav_replay.viz.session import RunOutputs, run_recording
+    from uav_replay.app.report import ReportData, write_report
+    from uav_replay.app.session import RunOutputs, run_recording
 
     final = job.out_dir
     if is_finished(final):

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import pytest
 
+from uav_replay.app.config import SyncConfig, check_params, load_config, parse_config
 from uav_replay.errors import UsageError
 from uav_replay.replay.check import CheckParams
 from uav_replay.replay.clock import ClockOverride, TimeMode
-from uav_replay.replay.config import SyncConfig, check_params, load_config, parse_config
 
 
 def write(tmp_path, text):

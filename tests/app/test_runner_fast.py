@@ -1,4 +1,4 @@
-"""``replay.runner`` speed options: reduced whole-frame RGB search input, speculative decode-ahead."""
+"""``app.runner`` speed options: reduced whole-frame RGB search input, speculative decode-ahead."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from uav_replay.replay.runner import Runner, RunParams, _shrink
+from uav_replay.app.runner import Runner, RunParams, _shrink
 from uav_replay.replay.source import open_source
 from uav_replay.schemas.records import CompressedImageRecord
 

@@ -1,4 +1,4 @@
-"""``replay.report`` helpers."""
+"""``app.report`` helpers."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 
 
 def test_envelope_keeps_every_spike_in_few_points() -> None:
-    from uav_replay.replay.report import _envelope
+    from uav_replay.app.report import _envelope
 
     t = np.arange(100_000) / 1000.0
     y = np.full(len(t), 33.3)

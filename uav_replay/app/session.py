@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from uav_replay.replay.runner import Runner, RunParams
+from uav_replay.app.runner import Runner, RunParams
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,8 +90,8 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
 
     from uav_replay.replay.check import check_recording
     from uav_replay.replay.clock import estimate_clock
-    from uav_replay.replay.config import check_params, load_config
-    from uav_replay.replay.report import write_plots, write_report
+    from uav_replay.app.config import check_params, load_config
+    from uav_replay.app.report import write_plots, write_report
     from uav_replay.replay.source import open_source
 
     config = load_config(config_path)
@@ -116,7 +116,7 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
                                params=config.clock_params)
         motion_report: dict[str, Any] = {}
         if motion:
-            from uav_replay.replay.motion import clock_overrides_from_motion, motion_offsets
+            from uav_replay.app.offsets import clock_overrides_from_motion, motion_offsets
 
             sensors = ("thermal", "lidar") + (("rgb",) if "rgb" in params.cameras and detector is not None else ())
             offsets = motion_offsets(src, sensors=sensors, detector=detector)

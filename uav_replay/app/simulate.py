@@ -16,8 +16,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from uav_replay.app.config import read_toml
 from uav_replay.errors import SimError
-from uav_replay.replay.config import read_toml
 from uav_replay.replay.writer import RecordingWriter
 from uav_replay.schemas.contract import TRUTH_METADATA_NAME
 from uav_replay.sim import simulate_messages

@@ -12,10 +12,10 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
+from uav_replay.app.simulate import load_scenario, load_trajectory, simulate_to_file
 from uav_replay.cli.main import main
 from uav_replay.errors import OutputExistsError
 from uav_replay.geometry import invert_T, make_T, project
-from uav_replay.replay.simulate import load_scenario, load_trajectory, simulate_to_file
 from uav_replay.schemas.contract import DEFAULT_STREAMS, TRUTH_METADATA_NAME
 from uav_replay.schemas.records import ROS_RECORDS, stamp_from_ros
 

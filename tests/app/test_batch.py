@@ -1,4 +1,4 @@
-"""Batch runs on Ray (uav_replay/replay/batch.py, cli/batch.py): aggregate, resume, failures, sweeps.
+"""Batch runs on Ray (uav_replay/app/batch.py, cli/batch.py): aggregate, resume, failures, sweeps.
 
 Recordings: 2 s simulated, thermal only, small RGB frames (the RGB camera is not processed here),
 so one job takes a few seconds. Ray runs locally on 127.0.0.1 with HOME in a temporary folder
@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from uav_replay.app.batch import (METRICS, BatchJob, ParamSet, aggregate, apply_overrides, is_finished, job_metrics,
+                                  load_sweep, recording_names, run_batch, summary_markdown)
+from uav_replay.app.runner import RunParams
 from uav_replay.errors import ReplayError, UsageError
-from uav_replay.replay.batch import (METRICS, BatchJob, ParamSet, aggregate, apply_overrides, is_finished,
-                                     job_metrics, load_sweep, recording_names, run_batch, summary_markdown)
-from uav_replay.replay.runner import RunParams
 
 REPO = Path(__file__).resolve().parents[2]
 BASE = RunParams(cameras=("thermal",))
@@ -47,7 +47,7 @@ def _env() -> dict[str, str]:
 @pytest.fixture(scope="module")
 def recordings(tmp_path_factory) -> list[Path]:
     """Three 2 s recordings (seeds 11, 12, 14), RGB shrunk to 320x180 (not processed, cheap to simulate)."""
-    from uav_replay.replay.simulate import load_scenario, simulate_to_file
+    from uav_replay.app.simulate import load_scenario, simulate_to_file
 
     d = tmp_path_factory.mktemp("batch_rec")
     scn = load_scenario("default", None)
@@ -203,7 +203,7 @@ def test_aggregate_equals_the_single_recording_reports(batch) -> None:
 
 def test_batch_job_equals_a_direct_run(batch, recordings, sweep_file, tmp_path) -> None:
     """A job's report carries the same numbers as run_recording with the same params, outside Ray."""
-    from uav_replay.viz.session import RunOutputs, run_recording
+    from uav_replay.app.session import RunOutputs, run_recording
 
     out, _, _ = batch
     params = load_sweep(sweep_file, base=BASE)[1].params

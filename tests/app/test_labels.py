@@ -8,11 +8,11 @@ import cv2
 import numpy as np
 import pytest
 
+from uav_replay.app.labels import (CameraClock, DroneSizeModel, LabelParams, clock_from_truth, iter_folder_labels,
+                                   iter_labels, iter_recording_labels, project_drone_box, read_voc_label,
+                                   read_yolo_label)
 from uav_replay.errors import ReplayError
 from uav_replay.geometry import R_BODY_OPTICAL, intrinsics_from_fov, make_T
-from uav_replay.replay.labels import (CameraClock, DroneSizeModel, LabelParams, clock_from_truth, iter_folder_labels,
-                                      iter_labels, iter_recording_labels, project_drone_box, read_voc_label,
-                                      read_yolo_label)
 from uav_replay.replay.writer import RecordingWriter
 from uav_replay.schemas.contract import FRAME_IPHONE, FRAME_RIG, Role
 from uav_replay.schemas.records import (CameraInfoRecord, CompressedImageRecord, ExposureRecord, TransformRecord,
@@ -170,7 +170,7 @@ def test_label_errors(tmp_path: Path) -> None:
 def test_vicon_labels_match_the_simulators_truth_boxes(tmp_path: Path) -> None:
     """On a simulated recording (clock offset, drift, latency jitter, drops), labels made from
     VICON + CameraInfo + tf_static land within a few px of ``/truth/iphone/boxes``."""
-    from uav_replay.replay.simulate import load_scenario, simulate_to_file
+    from uav_replay.app.simulate import load_scenario, simulate_to_file
 
     cfg = tmp_path / "fast.toml"
     cfg.write_text("[rgb]\nrate_hz = 15.0\n\n[thermal]\nrate_hz = 5.0\n")  # fewer frames, same geometry
