@@ -43,13 +43,13 @@ def test_decode_ahead_skips_rgb_frames_the_detector_will_not_see(sim_recording) 
         b = next(b for b in _bundles(runner) if b.camera == "rgb" and b.iso is not None)
         m = runner.params.modality
         full = runner._decode(b)
-        first = runner._decode_ahead(b)  # no decision yet: decode, reduced (no track)
+        first = runner.decode_ahead(b)  # no decision yet: decode, reduced (no track)
         assert first.reduce == 2 and first.image.shape[:2] == tuple(-(-s // 2) for s in full.shape[:2])
         runner._decision = ModalityDecision(m.iso_threshold * 4, "thermal", False, False, 0)
         dark = replace(b, iso=m.iso_threshold * 4)
-        assert runner._decode_ahead(dark) is None
+        assert runner.decode_ahead(dark) is None
         runner._decision = ModalityDecision(b.iso, "rgb", False, False, 0)
-        assert runner._decode_ahead(b).reduce == 2
+        assert runner.decode_ahead(b).reduce == 2
 
 
 def _bundles(runner):

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Iterable
 
 import cv2
 import numpy as np
@@ -21,23 +21,29 @@ from uav_replay.pipeline.frame import FrameResult
 from uav_replay.schemas.records import CompressedImageRecord, RawImageRecord
 
 
-def find_frame(runner: Runner, *, camera: str, index: int | None = None, at_s: float | None = None) -> FrameResult:
+def find_frame(runner: Runner, *, camera: str, index: int | None = None, at_s: float | None = None,
+               results: Iterable[Any] | None = None, key: Callable[[Any], FrameResult] | None = None) -> Any:
     """Replay until ``camera``'s frame ``index`` (or its first frame at/after ``at_s`` seconds from
     the recording's start) and return its :class:`FrameResult`.
 
+    :param results: what to search instead of ``runner.frames_iter()`` (an A/B review's
+        ``(A, B, disagreement)`` tuples); ``key`` gives each item's FrameResult. The item found is
+        returned as it is.
     :raises UsageError: when the recording has no such frame.
     """
     if (index is None) == (at_s is None):
         raise ValueError("expected exactly one of index or at_s")
+    key = key or (lambda item: item)
     last = None
-    for fr in runner.frames_iter():
+    for item in (runner.frames_iter() if results is None else results):
+        fr = key(item)
         if fr.camera != camera:
             continue
         last = fr
         if index is not None and fr.index == index:
-            return fr
+            return item
         if at_s is not None and (fr.t_ns - runner.t0_ns) / 1e9 >= at_s:
-            return fr
+            return item
     what = f"index {index}" if index is not None else f"time {at_s} s"
     found = "none" if last is None else f"the last is index {last.index} at {(last.t_ns - runner.t0_ns) / 1e9:.3f} s"
     raise UsageError(f"no {camera} frame at {what} in the recording ({found})")

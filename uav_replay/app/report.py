@@ -98,13 +98,44 @@ def markdown(summary: dict[str, Any]) -> str:
     axes_note = summary.get("axes_note")
     if axes_note:
         lines += ["", axes_note]
+    if summary.get("compare"):
+        lines += compare_markdown(summary["compare"])
     extra = {k: v for k, v in summary.items() if k not in
-             {"recording", "frames", "detection", "position_mae_mm", "position_pct", "method", "check", "axes_note"}}
+             {"recording", "frames", "detection", "position_mae_mm", "position_pct", "method", "check", "axes_note",
+              "compare"}}
     if extra:
         lines += ["", "## More metrics", "", "```json", json.dumps(extra, indent=2, default=float), "```"]
     if chk.get("problems"):
         lines += ["", "## Check problems", ""] + [f"- {p}" for p in chk["problems"][:50]]
     return "\n".join(lines) + "\n"
+
+
+def compare_markdown(cmp: dict[str, Any], *, max_rows: int = 200) -> list[str]:
+    """An A/B review's section of ``report.md``: what B changes, every figure of A and B with the
+    difference, and the disagreements (time, frame, what differed; the first ``max_rows``)."""
+    b = cmp["b"]
+    lines = ["", f"## A/B: A = the run's settings, B = {b['name']}", ""]
+    lines += [f"- {c}" for c in b["changed"]] or ["- (the same settings)"]
+    lines += ["", "| figure | A | B | B - A |", "|---|---|---|---|"]
+    for key, row in cmp["a_vs_b"].items():
+        if row["a"] is None and row["b"] is None:
+            continue
+        pct = key.endswith("correct_rate")
+        scale, spec = (100.0, ".1f") if pct else (1.0, ".1f")
+        cells = [_fmt(None if row[k] is None else scale * row[k], spec) for k in ("a", "b", "b_minus_a")]
+        unit = " %" if pct else ""
+        lines.append(f"| {key} | {cells[0]}{unit} | {cells[1]}{unit} | {cells[2]}{unit} |")
+    dis = cmp["disagreements"]
+    kinds = ", ".join(f"{k}: {n}" for k, n in dis["by_kind"].items() if n) or "none"
+    total = sum(dis["frames_compared"].values())
+    lines += ["", f"### Disagreements: {dis['count']} of {total} frames ({kinds})", "",
+              f"Thresholds: {', '.join(f'{k} = {v:g}' for k, v in cmp['thresholds'].items())}.", ""]
+    if dis["list"]:
+        lines += ["| t (s) | camera | frame | what differed |", "|---|---|---|---|"]
+        lines += [f"| {d['t_s']:.3f} | {d['camera']} | {d['frame']} | {d['what']} |" for d in dis["list"][:max_rows]]
+        if len(dis["list"]) > max_rows:
+            lines.append(f"\n({len(dis['list']) - max_rows} more in report.json, key compare.disagreements.list)")
+    return lines
 
 
 def _legend(ax, **kw) -> None:

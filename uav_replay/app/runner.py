@@ -135,11 +135,14 @@ class Runner:
     """
 
     def __init__(self, source, *, params: RunParams = RunParams(), detector: Any = None,
-                 clock: ClockModel | None = None) -> None:
+                 clock: ClockModel | None = None, decodes: Any = None) -> None:
+        """:param decodes: frames decoded once and shared with another runner of the same recording
+            (``app.compare.SharedDecodes``: an A/B review); None decodes here."""
         self.source = source
         self.params = params
         self._detector = detector
         self.clock = clock
+        self.decodes = decodes
         roles = {c.topic for c in source.channels}
         contract = source.contract
         cams = [c for c in params.cameras if contract.topic(IMAGE_ROLES[c]) in roles]
@@ -227,6 +230,14 @@ class Runner:
     # -- the loop ----------------------------------------------------------------------------
     def frames_iter(self) -> Iterator[FrameResult]:
         """Yield one :class:`FrameResult` per processed frame, in common-clock order."""
+        # passthrough decodes nothing, so a pool would only add a hand-off per frame
+        workers = 0 if self.params.passthrough else self.params.workers
+        for b, frame in prefetch(self.bundles(), self.decode_ahead, workers=workers):
+            yield self.process(b, frame)
+
+    def bundles(self) -> Iterator[Bundle]:
+        """The bundles this run processes (window, ``every``), and the run's time origin, clock
+        and sync counts set from them; what :meth:`frames_iter` feeds to :meth:`process`."""
         p = self.params
         src = self.source
         start_ns = src.start_ns
@@ -241,10 +252,12 @@ class Runner:
         stream = iter_bundles(src, clock=self.clock, cameras=self.cameras, slop_ns=int(p.slop_ms * 1e6),
                               start_ns=w0, end_ns=w1, contract=src.contract)
         self.sync_stats = stream.stats
-        wanted = (b for b in stream if b.index % p.every == 0)
-        # passthrough decodes nothing, so a pool would only add a hand-off per frame
-        for b, frame in prefetch(wanted, self._decode_ahead, workers=0 if p.passthrough else p.workers):
-            yield self._step(b, frame)
+        return (b for b in stream if b.index % p.every == 0)
+
+    def follow(self, leader: "Runner") -> None:
+        """Take ``leader``'s time origin, clock and sync counts: this runner processes the
+        bundles of ``leader``'s :meth:`bundles` (an A/B review reads and syncs them once)."""
+        self.t0_ns, self.clock, self.sync_stats = leader.t0_ns, leader.clock, leader.sync_stats
 
     def _decode(self, b: Bundle, *, reduce: int = 1) -> np.ndarray | None:
         """The frame as an array (thermal ``(H, W) uint8``, RGB ``(H, W, 3)`` BGR); None in passthrough.
@@ -253,6 +266,11 @@ class Runner:
         """
         if self.params.passthrough:
             return None
+        if self.decodes is not None:
+            return self.decodes.get(b, reduce, lambda: self._decode_now(b, reduce))
+        return self._decode_now(b, reduce)
+
+    def _decode_now(self, b: Bundle, reduce: int) -> np.ndarray:
         f = b.frame
         if b.camera == "thermal":
             return f.to_array() if isinstance(f, RawImageRecord) else f.decode()[..., 0]
@@ -261,12 +279,12 @@ class Runner:
         img = f.to_array()
         return img if reduce == 1 else _shrink(img, reduce)
 
-    def _decode_ahead(self, b: Bundle) -> _Frame | None:
+    def decode_ahead(self, b: Bundle) -> _Frame | None:
         """What a prefetch worker decodes: speculative for RGB (the runner's state when submitted).
 
         An RGB frame the detector will likely not see (the modality in use is thermal and the ISO
         is outside the both-usable band) is not decoded; without a track to crop around, it is
-        decoded at the whole-frame search's reduced resolution. :meth:`_step` decodes whatever
+        decoded at the whole-frame search's reduced resolution. :meth:`process` decodes whatever
         it needs that the guess missed.
         """
         if self.params.passthrough:
@@ -292,7 +310,7 @@ class Runner:
 
     def step(self, b: Bundle, *, image: np.ndarray | None = None) -> FrameResult:
         """Process one bundle. ``image``: the full-resolution frame already decoded, or None."""
-        return self._step(b, None if image is None else _Frame(image))
+        return self.process(b, None if image is None else _Frame(image))
 
     def _full_image(self, b: Bundle, frame: _Frame | None, out: FrameResult) -> np.ndarray:
         if frame is not None and frame.reduce == 1:
@@ -328,7 +346,9 @@ class Runner:
         return replace(res, candidates_xyxy_px=res.candidates_xyxy_px * f, boxes_xyxy_px=res.boxes_xyxy_px * f,
                        window_xyxy_px=np.asarray(res.window_xyxy_px) * r)
 
-    def _step(self, b: Bundle, frame: _Frame | None) -> FrameResult:
+    def process(self, b: Bundle, frame: _Frame | None) -> FrameResult:
+        """Process one bundle; ``frame``: what :meth:`decode_ahead` returned for it (or None).
+        Call once per bundle, in the order of :meth:`bundles`."""
         p = self.params
         out = FrameResult(b.camera, b.index, b.t_ns, b)
         self.frames[b.camera] += 1

@@ -64,6 +64,17 @@ class RunResult:
                 lines.append(f"  {m:8s} position MAE x {e['x']:.0f}  y {e['y']:.0f}  z {e['z']:.0f} mm")
         if s.get("evaluation", "").startswith("skipped"):
             lines.append(f"  evaluation {s['evaluation']}")
+        cmp_ = s.get("compare")
+        if cmp_:
+            lines.append(f"  B = {cmp_['b']['name']} ({'; '.join(cmp_['b']['changed']) or 'the same settings'})")
+            for m in ("rgb", "thermal"):
+                row = cmp_["a_vs_b"].get(f"detection.{m}.correct_rate", {})
+                if row.get("a") is not None or row.get("b") is not None:
+                    lines.append(f"  {m:8s} correct rate A {_pct(row.get('a'))}  B {_pct(row.get('b'))}")
+            dis = cmp_["disagreements"]
+            kinds = ", ".join(f"{k} {n}" for k, n in dis["by_kind"].items() if n)
+            lines.append(f"  A/B disagree on {dis['count']} of {sum(dis['frames_compared'].values())} frames"
+                         + (f" ({kinds})" if kinds else ""))
         chk = s.get("check", {})
         lines.append(f"  timestamp check: {'passed' if chk.get('passed') else 'FAILED'} "
                      f"({len(chk.get('problems', []))} problems; see `uav-replay check`)"
@@ -78,13 +89,17 @@ class RunResult:
 
 
 def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs, config_path: str | None = None,
-                  rate: float = 0.0, progress: bool = True, detector: Any = None, motion: bool = False) -> RunResult:
+                  rate: float = 0.0, progress: bool = True, detector: Any = None, motion: bool = False,
+                  compare: Any = None) -> RunResult:
     """Replay ``paths`` through every stage, log to Rerun, write the report.
 
     :param paths: a recording (file, list of files, rosbag2 folder).
     :param rate: 1.0 paces frames in real time; 0 runs as fast as possible.
     :param motion: estimate each camera's (and the lidar's) clock offset to VICON from motion
         (``check --motion``) and apply it before evaluating; configured offsets still win.
+    :param compare: an A/B review (:class:`~uav_replay.app.compare.CompareSpec`): every bundle also
+        goes through B's settings, logged beside A's with the disagreements marked, and the report
+        gives both (``report.json`` key ``compare``). None: one pipeline.
     """
     from tqdm import tqdm
 
@@ -126,15 +141,37 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
             motion_report = {k: {"ok": m.ok, "offset_ms": m.offset_ns / 1e6, "precision_ms": m.precision_ns / 1e6,
                                  "applied": k in ("rgb", "thermal", "lidar") and m.ok and not m.at_bound
                                  and m.precision_ns <= 5e6} for k, m in offsets.items()}
-        runner = Runner(src, params=params, detector=detector, clock=clock)
+        runner_b = found = decodes = None
+        if compare is not None:
+            from uav_replay.app.compare import Disagreements, SharedDecodes
+
+            decodes, found = SharedDecodes(), Disagreements()
+        runner = Runner(src, params=params, detector=detector, clock=clock, decodes=decodes)
+        if compare is not None:
+            detector_b = None
+            if "rgb" in runner.cameras and not params.passthrough:  # other weights fail now (exit 6), not mid-run
+                from uav_replay.app.weights import load_detector
+                from uav_replay.pipeline.rgb import RgbParams
+
+                detector_b = load_detector(compare.params.weights, params=compare.params.rgb_params
+                                           or RgbParams(num_threads=1))
+            runner_b = Runner(src, params=compare.params, detector=detector_b, clock=clock, decodes=decodes)
         rec = rrd.new_recording(recording_id=f"uav-replay:{Path(name).name}")
+        if compare is not None:
+            from uav_replay.viz.blueprint import compare_blueprint
+
+            blueprint = compare_blueprint(compare.name, cameras=runner.cameras)
+        else:
+            blueprint = review_blueprint()
         tmp = None
         if outputs.serve_url is not None:
-            rec.connect_grpc(outputs.serve_url, default_blueprint=review_blueprint())
+            rec.connect_grpc(outputs.serve_url, default_blueprint=blueprint)
         elif outputs.rrd is not None:
             tmp = outputs.rrd.with_name(outputs.rrd.name + ".partial")
-            rrd.save(rec, tmp, review_blueprint())
+            rrd.save(rec, tmp, blueprint)
         logger = ReviewLogger(rec, runner, images=outputs.images)
+        logger_b = None if compare is None else ReviewLogger(rec, runner_b, images=outputs.images,
+                                                             variant=compare.name, cols=logger.cols)
         sink = outputs.serve_url is not None or outputs.rrd is not None  # False: perception only (benchmarks)
         t0 = src.start_ns or 0
         logger.log_problems([p.to_json() for p in check.problems], t0)
@@ -150,8 +187,14 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
         wall_first = None
         last_t = None
         n_frames = 0
+        if compare is not None:
+            from uav_replay.app.compare import compare_frames
+
+            results = compare_frames(runner, runner_b, thresholds=compare.thresholds, found=found)
+        else:
+            results = ((fr, None, None) for fr in runner.frames_iter())
         try:
-            for fr in runner.frames_iter():
+            for fr, fr_b, disagreement in results:
                 if t_first is None:
                     t_first, wall_first = fr.t_ns, time.perf_counter()
                 if rate > 0:  # pace: frame time relative to the first, scaled
@@ -160,6 +203,10 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
                         time.sleep(ahead)
                 if sink:
                     logger.log_frame(fr)
+                    if fr_b is not None:
+                        logger_b.log_frame(fr_b)
+                    if disagreement is not None:
+                        logger.log_disagreement(disagreement)
                 last_t = fr.t_ns
                 bar.update(round((fr.t_ns - t_first) / 1e9 - bar.n, 3) if fr.t_ns > t_first else 0)
                 n_frames += 1
@@ -177,6 +224,8 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
             # sink to confirm everything) overlaps the two.
             runner.report.check_series = _check_series(check)
             plots = write_plots(runner.report, outputs.report_dir)
+        if logger_b is not None:
+            logger_b.finish()  # B's trajectories; A's logger then sends every row and waits for the sink
         logger.finish()
         rec.flush()
         warnings = list(src.warnings)
@@ -186,6 +235,11 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
                                                         "stamps_from_cache": bool(stamps and stamps.from_cache)})
         if interrupted:
             summary["interrupted"] = True
+        if compare is not None:
+            from uav_replay.app.compare import compare_summary
+
+            summary_b = runner_b.summary(recording=name, check=summary["check"])
+            summary["compare"] = compare_summary(compare, summary, summary_b, found, t0_ns=runner.t0_ns or 0)
         if motion_report:
             summary["motion_offsets"] = motion_report
     rec_s = 0.0 if t_first is None or last_t is None else (last_t - t_first) / 1e9
@@ -206,6 +260,10 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
         runner.report.summary = summary
         files = {**write_report(runner.report, outputs.report_dir, plots=False), **plots}
     return RunResult(summary, rrd_path, files, wall, rec_s, interrupted, warnings)
+
+
+def _pct(v: float | None) -> str:
+    return "-" if v is None else f"{100 * v:.1f} %"
 
 
 def _check_series(check) -> dict[str, dict[str, Any]]:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uav_replay.cli.run import add_pipeline_arguments
+from uav_replay.cli.run import add_compare_arguments, add_pipeline_arguments
 from uav_replay.errors import OutputExistsError
 
 
@@ -24,19 +24,20 @@ def register(subparsers) -> None:
     p.add_argument("-o", "--output", required=True, help="output folder")
     p.add_argument("--start", type=float, help="replay from here (seconds); use the same value as for run")
     add_pipeline_arguments(p)
+    add_compare_arguments(p)
     p.add_argument("--force", action="store_true", help="overwrite files in an existing output folder")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from uav_replay.cli.run import params_from_args
-    from uav_replay.replay.clock import estimate_clock
     from uav_replay.app.config import load_config
     from uav_replay.app.frame_dump import find_frame, write_frame_artifacts
     from uav_replay.app.runner import Runner
+    from uav_replay.cli.run import compare_from_args, params_from_args
+    from uav_replay.replay.clock import estimate_clock
     from uav_replay.replay.source import open_source
     from uav_replay.viz import rrd
-    from uav_replay.viz.blueprint import review_blueprint
+    from uav_replay.viz.blueprint import compare_blueprint, review_blueprint
     from uav_replay.viz.review import ReviewLogger
 
     out = Path(args.output)
@@ -46,19 +47,41 @@ def run(args: argparse.Namespace) -> int:
     cams = set(ns.cameras.split(",")) | {args.stream}
     ns.cameras = ",".join(sorted(cams))
     params = params_from_args(ns)
+    compare = compare_from_args(ns, params)
     config = load_config(args.config)
     paths = args.recording if len(args.recording) > 1 else args.recording[0]
+    fr_b = disagreement = None
     with open_source(paths, contract=config.contract) as src:
         clock = estimate_clock(src, mode=config.mode, contract=config.contract, overrides=config.clock_overrides,
                                params=config.clock_params)
-        runner = Runner(src, params=params, clock=clock)
-        fr = find_frame(runner, camera=args.stream, index=args.index, at_s=args.at)
+        if compare is None:
+            runner = Runner(src, params=params, clock=clock)
+            fr = find_frame(runner, camera=args.stream, index=args.index, at_s=args.at)
+        else:
+            from uav_replay.app.compare import SharedDecodes, compare_frames
+
+            decodes = SharedDecodes()
+            runner = Runner(src, params=params, clock=clock, decodes=decodes)
+            runner_b = Runner(src, params=compare.params, clock=clock, decodes=decodes)
+            pairs = compare_frames(runner, runner_b, thresholds=compare.thresholds)
+            fr, fr_b, disagreement = find_frame(runner, camera=args.stream, index=args.index, at_s=args.at,
+                                                results=pairs, key=lambda item: item[0])
         files = write_frame_artifacts(fr, runner, out)
+        if fr_b is not None:  # B's intermediates in a folder named after B
+            files.update({f"B {k}": v for k, v in write_frame_artifacts(fr_b, runner_b, out / compare.name).items()})
         rec = rrd.new_recording(recording_id=f"uav-replay-frame:{fr.camera}:{fr.index}")
         tmp = out / "frame.rrd.partial"
-        rrd.save(rec, tmp, review_blueprint())
+        rrd.save(rec, tmp, review_blueprint() if compare is None else compare_blueprint(compare.name,
+                                                                                      cameras=(fr.camera,)))
         logger = ReviewLogger(rec, runner)
         logger.log_frame(fr)
+        if fr_b is not None:
+            logger_b = ReviewLogger(rec, runner_b, variant=compare.name, cols=logger.cols)
+            logger_b.log_frame(fr_b)
+            if disagreement is not None:
+                logger.log_disagreement(disagreement)
+            logger_b.finish()
+            del logger_b
         logger.finish()
         rec.flush()
         del logger, rec
@@ -69,10 +92,15 @@ def run(args: argparse.Namespace) -> int:
     os.replace(tmp, out / "frame.rrd")
     files["rrd"] = out / "frame.rrd"
     t_s = (fr.t_ns - runner.t0_ns) / 1e9
-    print(f"{fr.camera} frame {fr.index} at {t_s:.3f} s: detection "
-          f"{'none' if fr.detection_xyxy_px is None else [round(float(v), 1) for v in fr.detection_xyxy_px]}"
-          f" (score {fr.detection_score:.2f}), truth "
-          f"{'none' if fr.truth_xyxy_px is None else [round(float(v), 1) for v in fr.truth_xyxy_px]}")
+    for who, r in (("", fr), ("B: ", fr_b)):
+        if r is None:
+            continue
+        print(f"{who}{r.camera} frame {r.index} at {t_s:.3f} s: detection "
+              f"{'none' if r.detection_xyxy_px is None else [round(float(v), 1) for v in r.detection_xyxy_px]}"
+              f" (score {r.detection_score:.2f}), truth "
+              f"{'none' if r.truth_xyxy_px is None else [round(float(v), 1) for v in r.truth_xyxy_px]}")
+    if compare is not None:
+        print(f"A/B: {'agree' if disagreement is None else disagreement.text()}")
     for name, path in sorted(files.items()):
         print(f"  {name:10s} {path}")
     return 0

@@ -53,12 +53,35 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--motion", action="store_true",
                    help="estimate clock offsets to VICON from motion (as check --motion) and apply them first")
     p.add_argument("--passthrough", action="store_true", help="replay and log without perception")
+    add_compare_arguments(p)
     p.add_argument("--serve", action="store_true",
                    help="stream to a Rerun viewer on 127.0.0.1 over gRPC instead of writing a file "
                         "(start one with: rerun --bind 127.0.0.1)")
     p.add_argument("--serve-url", default="rerun+http://127.0.0.1:9876/proxy", help=argparse.SUPPRESS)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
+
+
+def add_compare_arguments(p: argparse.ArgumentParser) -> None:
+    """An A/B review: ``run`` and ``frame`` take the same two options."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--compare", metavar="B.toml",
+                   help="also run B = these settings (a sweep set's keys, [compare] thresholds) on the same "
+                        "frames, log both into one .rrd and mark where they disagree")
+    g.add_argument("--compare-weights", metavar="W.pt", help="as --compare, B = other RGB detector weights")
+
+
+def compare_from_args(args: argparse.Namespace, params):
+    """The :class:`~uav_replay.app.compare.CompareSpec` of ``--compare`` / ``--compare-weights``, or None."""
+    if not (getattr(args, "compare", None) or getattr(args, "compare_weights", None)):
+        return None
+    if params.passthrough:
+        raise UsageError("--compare: expected a pipeline to compare, found --passthrough (no perception)")
+    from uav_replay.app.compare import compare_weights, load_compare
+
+    if args.compare:
+        return load_compare(args.compare, base=params)
+    return compare_weights(args.compare_weights, base=params)
 
 
 def params_from_args(args: argparse.Namespace):
@@ -122,6 +145,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.serve and out.exists() and not args.force:
         raise OutputExistsError(f"{out} exists; pass --force to overwrite it")
     params = params_from_args(args)
+    compare = compare_from_args(args, params)
     if not args.serve:
         _check_writable(out)
     if report_dir is not None:
@@ -129,6 +153,6 @@ def run(args: argparse.Namespace) -> int:
     outputs = RunOutputs(rrd=None if args.serve else out, report_dir=report_dir,
                          serve_url=args.serve_url if args.serve else None, images=not args.no_images)
     result = run_recording(rec_paths, params=params, outputs=outputs, config_path=args.config, rate=args.rate,
-                           progress=not args.no_progress, motion=args.motion)
+                           progress=not args.no_progress, motion=args.motion, compare=compare)
     print(result.summary_text())
     return 130 if result.interrupted else 0

@@ -27,3 +27,34 @@ def review_blueprint() -> rrb.Blueprint:
         rrb.TimePanel(state="collapsed"),
         collapse_panels=True,
     )
+
+
+def compare_blueprint(variant: str, *, cameras: tuple[str, ...] = ("rgb", "thermal")) -> rrb.Blueprint:
+    """The layout of an A/B review: per camera, A's view (A's boxes and B's, in B's colours) beside
+    B's (B's boxes only) over the same image; one 3D view with truth and both estimates; error and
+    latency plots with both series; the disagreements as lanes and as a log to step through."""
+    names = {"rgb": "RGB", "thermal": "Thermal"}
+    rows = []
+    for cam in cameras:
+        image = paths.image_path(cam)
+        rows.append(rrb.Horizontal(
+            rrb.Spatial2DView(name=f"{names[cam]}: A (+ B in blue)", origin=image),
+            rrb.Spatial2DView(name=f"{names[cam]}: B {variant}", origin=image,
+                              contents=["+ $origin", f"+ $origin/{variant}/**"]),
+        ))
+    plots = rrb.Vertical(
+        rrb.TimeSeriesView(name="Disagreements (one lane per kind)", origin="compare/lane"),
+        rrb.TextLogView(name="A/B disagreements", origin=paths.COMPARE_LOG),
+        rrb.TimeSeriesView(name="Position error, A and B (m)", origin=paths.METRICS_ERROR),
+        rrb.TimeSeriesView(name="Stage latency, A and B (ms)", origin=paths.METRICS_LATENCY),
+        row_shares=[0.8, 1.2, 1.2, 0.8],
+    )
+    scene = rrb.Spatial3DView(
+        name="World: truth, A and B", origin=paths.WORLD,
+        eye_controls=rrb.EyeControls3D(position=(-2.5, -4.5, 4.5), look_target=(4.0, 0.0, 1.2)),
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(rrb.Vertical(*rows), rrb.Vertical(scene, plots, row_shares=[1.0, 1.6]), column_shares=[1.6, 1.0]),
+        rrb.TimePanel(state="collapsed"),
+        collapse_panels=True,
+    )

@@ -10,6 +10,8 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from uav_replay.pipeline.disagree import KINDS as DISAGREEMENT_KINDS
+from uav_replay.pipeline.disagree import Disagreement
 from uav_replay.pipeline.frame import FrameResult, RigCalibration
 from uav_replay.schemas.records import CompressedImageRecord, RawImageRecord
 from uav_replay.viz import paths, rrd
@@ -19,6 +21,10 @@ class ReviewLogger:
     """Stateful logger for one run: static calibration once, then every frame.
 
     :param images: log camera images (False = boxes and trajectories only: a tiny ``.rrd``).
+    :param variant: the name of an A/B review's second setting (B): this logger then logs only
+        what B computes (boxes in B's colours over A's image, mask, estimates, errors, modality,
+        latencies) under B's paths (:mod:`uav_replay.viz.paths`), into A's logger's ``cols``;
+        images, truth, lidar and calibration are A's logger's.
 
     Per-frame data is buffered and sent as columns (:class:`uav_replay.viz.rrd.Columns`, far cheaper
     than one ``log`` per entity per frame); :meth:`finish` sends the rest and must be called.
@@ -26,16 +32,24 @@ class ReviewLogger:
     what the viewer displays at any time is the same, the row per empty entity per frame is not.
     """
 
-    def __init__(self, rec, rig: RigCalibration, *, images: bool = True) -> None:
+    def __init__(self, rec, rig: RigCalibration, *, images: bool = True, variant: str | None = None,
+                 cols: rrd.Columns | None = None) -> None:
+        if variant is not None and cols is None:
+            raise ValueError("a variant's logger writes into A's columns: expected cols")
         self.rec = rec
         self.rig = rig
         self.images = images
-        self.cols = rrd.Columns(rec)
+        self.variant = variant
+        self.cols = cols if cols is not None else rrd.Columns(rec)
+        self._owns_cols = cols is None
         self._shown: set[str] = set()  # entities whose latest logged value is non-empty
         self._static_done: set[str] = set()
         self._rig_done = False
         self.truth_track: list[np.ndarray] = []
         self.tracks: dict[str, list[np.ndarray]] = {"rgb": [], "thermal": [], "fused": []}
+        if variant is not None:
+            rrd.log_variant_styling(rec, variant, lanes=DISAGREEMENT_KINDS)
+            return
         rrd.log_static_styling(rec)
         rrd.log_scene_box(rec, (10.0, 8.0, 4.0), (0.0, -4.0, 0.0))
 
@@ -80,18 +94,22 @@ class ReviewLogger:
 
     def _boxes(self, fr: FrameResult, kind: str, boxes, *, class_id: int, labels) -> None:
         boxes = np.zeros((0, 4)) if boxes is None else np.asarray(boxes).reshape(-1, 4)
-        if self._changed(paths.boxes_path(fr.camera, kind), len(boxes) == 0):
-            rrd.log_boxes(self.cols, fr.camera, kind, boxes, class_id=class_id, labels=labels)
+        if self.variant is not None:
+            class_id = paths.B_CLASSES[kind]
+        if self._changed(paths.boxes_path(fr.camera, kind, self.variant), len(boxes) == 0):
+            rrd.log_boxes(self.cols, fr.camera, kind, boxes, class_id=class_id, labels=labels, variant=self.variant)
 
     def log_boxes(self, fr: FrameResult) -> None:
         # Only the chosen detection carries text (its score); candidates, the track prediction and
         # the truth box are told apart by their class colour, so overlapping boxes stay readable.
+        who = f"{fr.camera}" if self.variant is None else f"B {fr.camera}"
         self._boxes(fr, "candidates", fr.candidates_xyxy_px, class_id=paths.CLASS_CANDIDATE, labels=None)
         self._boxes(fr, "detection", fr.detection_xyxy_px, class_id=paths.CLASS_DETECTION,
-                    labels=[f"{fr.camera} {fr.detection_score:.2f}"] if fr.detection_xyxy_px is not None else None)
+                    labels=[f"{who} {fr.detection_score:.2f}"] if fr.detection_xyxy_px is not None else None)
         trk = fr.track.predicted_box_xyxy_px if fr.track is not None else None
         self._boxes(fr, "track", trk, class_id=paths.CLASS_TRACK, labels=None)
-        self._boxes(fr, "truth", fr.truth_xyxy_px, class_id=paths.CLASS_TRUTH, labels=None)
+        if self.variant is None:  # the truth is A's to draw
+            self._boxes(fr, "truth", fr.truth_xyxy_px, class_id=paths.CLASS_TRUTH, labels=None)
 
     def log_mask(self, fr: FrameResult) -> None:
         if fr.camera != "thermal" or fr.thermal is None or not self.images:
@@ -102,7 +120,7 @@ class ReviewLogger:
         h, w = (calib.height, calib.width) if calib is not None else (y2, x2)
         full = np.zeros((h, w), np.uint8)
         full[y1:y2, x1:x2] = th.mask[: y2 - y1, : x2 - x1]
-        rrd.log_mask(self.cols, full)
+        rrd.log_mask(self.cols, full, variant=self.variant)
 
     def log_lidar(self, fr: FrameResult) -> None:
         if fr.lidar is None or not fr.lidar_is_new:
@@ -115,15 +133,15 @@ class ReviewLogger:
                              [f"D {c.mean_range_m:.2f} m  L {c.length_m:.2f} m  N {c.n_points}" for c in cl])
 
     def log_positions(self, fr: FrameResult) -> None:
-        if fr.truth_m is not None:
+        if fr.truth_m is not None and self.variant is None:
             rrd.log_point(self.cols, paths.VICON_DRONE, fr.truth_m)
             if fr.camera == self.rig.cameras[0]:
                 self.truth_track.append(fr.truth_m)
         if fr.position_m is not None:
-            rrd.log_point(self.cols, paths.estimate_path(fr.camera), fr.position_m)
+            rrd.log_point(self.cols, paths.estimate_path(fr.camera, self.variant), fr.position_m)
             self.tracks[fr.camera].append(fr.position_m)
         if fr.fused_m is not None:
-            rrd.log_point(self.cols, paths.estimate_path("fused"), fr.fused_m)
+            rrd.log_point(self.cols, paths.estimate_path("fused", self.variant), fr.fused_m)
             self.tracks["fused"].append(fr.fused_m)
 
     def _scalar(self, path: str, value: float) -> None:
@@ -134,27 +152,34 @@ class ReviewLogger:
             for source, p in ((fr.camera, fr.position_m), ("fused", fr.fused_m)):
                 if p is not None:
                     for i, ax in enumerate("xyz"):
-                        self._scalar(paths.error_path(source, ax), float(p[i] - fr.truth_m[i]))
-        if fr.camera == "rgb" and fr.bundle.iso is not None:
+                        self._scalar(paths.error_path(source, ax, self.variant), float(p[i] - fr.truth_m[i]))
+        if fr.camera == "rgb" and fr.bundle.iso is not None and self.variant is None:
             self._scalar(paths.METRIC_ISO, fr.bundle.iso)
         if fr.modality is not None:
-            self._scalar(paths.METRIC_MODALITY, 0.0 if fr.modality.modality == "rgb" else 1.0)
+            self._scalar(paths.modality_path(self.variant), 0.0 if fr.modality.modality == "rgb" else 1.0)
         for stage, ms in fr.latency_ms.items():
-            self._scalar(paths.latency_path(stage), ms)
+            self._scalar(paths.latency_path(stage, self.variant), ms)
 
     def log_frame(self, fr: FrameResult) -> None:
         """Everything of one frame, at its common-clock time and camera frame index."""
-        self.log_static(fr)
+        if self.variant is None:
+            self.log_static(fr)
         self.cols.set_time(fr.t_ns, modality=fr.camera, frame=fr.index)
-        self.log_image(fr)
+        if self.variant is None:
+            self.log_image(fr)
+            self.log_lidar(fr)
         self.log_boxes(fr)
         self.log_mask(fr)
-        self.log_lidar(fr)
         self.log_positions(fr)
         self.log_metrics(fr)
         if fr.not_localized is not None:
             # the reason first: a narrow log view shows the start of the line
-            rrd.log_frame_note(self.cols, f"box not localized ({fr.not_localized}): {fr.camera} frame {fr.index}")
+            who = "" if self.variant is None else f" [{self.variant}]"
+            rrd.log_frame_note(self.cols, f"box not localized ({fr.not_localized}){who}: {fr.camera} frame {fr.index}")
+
+    def log_disagreement(self, d: Disagreement) -> None:
+        """An A/B disagreement, at the frame's time (set by this frame's :meth:`log_frame`)."""
+        rrd.log_disagreement(self.cols, d.text(), d.kinds)
 
     def log_problems(self, problems: Iterable[dict[str, Any]], t0_ns: int) -> None:
         """The ``check`` problems as TextLog entries at their times."""
@@ -170,8 +195,11 @@ class ReviewLogger:
         """Buffered rows, then whole trajectories as static line strips (truth and each estimate).
 
         Returns once the sink has confirmed every row (``Columns.close``): the recording may then
-        be dropped, which finishes its ``.rrd``."""
-        self.cols.close()
-        rrd.log_trajectory(self.rec, paths.VICON_TRAJECTORY, np.array(self.truth_track), source="truth")
+        be dropped, which finishes its ``.rrd``. A variant's logger does not close A's columns:
+        finish it before A's."""
+        if self._owns_cols:
+            self.cols.close()
+            rrd.log_trajectory(self.rec, paths.VICON_TRAJECTORY, np.array(self.truth_track), source="truth")
         for source, pts in self.tracks.items():
-            rrd.log_trajectory(self.rec, paths.estimate_trajectory_path(source), np.array(pts), source=source)
+            rrd.log_trajectory(self.rec, paths.estimate_trajectory_path(source, self.variant), np.array(pts),
+                               source=source, variant=self.variant)

@@ -25,9 +25,18 @@ COLOURS = {
     paths.CLASS_DETECTION: (40, 220, 60, 255),
     paths.CLASS_TRACK: (255, 200, 0, 255),
     paths.CLASS_TRUTH: (230, 40, 230, 255),
+    # B of an A/B review: cool colours no A class uses, so B's boxes read apart over A's image
+    paths.CLASS_B_CANDIDATE: (110, 130, 210, 255),
+    paths.CLASS_B_DETECTION: (0, 215, 255, 255),
+    paths.CLASS_B_TRACK: (190, 120, 255, 255),
 }
 SOURCE_COLOURS = {"truth": (230, 40, 230, 255), "rgb": (40, 220, 60, 255), "thermal": (255, 110, 30, 255),
                   "fused": (40, 160, 255, 255), "lidar": (255, 255, 255, 255)}
+# B's estimates: the same hue per source, paler, so a 3D view and an error plot pair A and B at a glance.
+B_SOURCE_COLOURS = {"rgb": (160, 255, 170, 255), "thermal": (255, 200, 150, 255), "fused": (160, 215, 255, 255)}
+_CLASS_LABELS = {paths.CLASS_CANDIDATE: "candidate", paths.CLASS_DETECTION: "detection", paths.CLASS_TRACK: "track",
+                 paths.CLASS_TRUTH: "truth", paths.CLASS_B_CANDIDATE: "B candidate",
+                 paths.CLASS_B_DETECTION: "B detection", paths.CLASS_B_TRACK: "B track"}
 
 
 def new_recording(recording_id: str) -> rr.RecordingStream:
@@ -46,17 +55,10 @@ def set_frame_time(rec: rr.RecordingStream, t_ns: int, *, modality: str | None =
 def log_static_styling(rec: rr.RecordingStream) -> None:
     """World axes, box classes, series colours: logged once, static."""
     rec.log(paths.WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    ctx = rr.AnnotationContext([
-        rr.ClassDescription(info=rr.AnnotationInfo(id=paths.CLASS_CANDIDATE, label="candidate", color=COLOURS[0])),
-        rr.ClassDescription(info=rr.AnnotationInfo(id=paths.CLASS_DETECTION, label="detection", color=COLOURS[1])),
-        rr.ClassDescription(info=rr.AnnotationInfo(id=paths.CLASS_TRACK, label="track", color=COLOURS[2])),
-        rr.ClassDescription(info=rr.AnnotationInfo(id=paths.CLASS_TRUTH, label="truth", color=COLOURS[3])),
-    ])
+    ctx = rr.AnnotationContext([rr.ClassDescription(info=rr.AnnotationInfo(id=i, label=label, color=COLOURS[i]))
+                                for i, label in _CLASS_LABELS.items()])
     rec.log(paths.RIG, ctx, static=True)
-    # The thermal mask: background transparent, foreground red.
-    rec.log(paths.mask_path(), rr.AnnotationContext([
-        rr.AnnotationInfo(id=0, label="background", color=(0, 0, 0, 0)),
-        rr.AnnotationInfo(id=1, label="foreground", color=(255, 40, 40, 255))]), static=True)
+    _log_mask_styling(rec, None, (255, 40, 40, 255))
     for source in ("rgb", "thermal", "fused"):
         for axis in "xyz":
             rec.log(paths.error_path(source, axis), rr.SeriesLines(colors=SOURCE_COLOURS[source],
@@ -74,6 +76,35 @@ def log_static_styling(rec: rr.RecordingStream) -> None:
             static=True)
     for source in ("rgb", "thermal", "fused"):
         rec.log(paths.estimate_path(source), rr.Points3D.from_fields(radii=0.05, colors=SOURCE_COLOURS[source]),
+                static=True)
+
+
+def _log_mask_styling(rec: rr.RecordingStream, variant: str | None, colour: tuple[int, int, int, int]) -> None:
+    """The thermal mask: background transparent, foreground in ``colour``."""
+    rec.log(paths.mask_path(variant), rr.AnnotationContext([
+        rr.AnnotationInfo(id=0, label="background", color=(0, 0, 0, 0)),
+        rr.AnnotationInfo(id=1, label="foreground", color=colour)]), static=True)
+    if variant is not None:
+        rec.log(paths.mask_path(variant), rr.SegmentationImage.from_fields(opacity=0.35), static=True)
+
+
+def log_variant_styling(rec: rr.RecordingStream, variant: str, *, lanes: Sequence[str]) -> None:
+    """Static styling of a comparison's (B's) entities: its boxes, mask, estimates, error series
+    and one disagreement lane per kind in ``lanes``. A's styling (:func:`log_static_styling`) is logged too."""
+    for modality in paths.CAMERAS:
+        for kind in paths.B_CLASSES:
+            rec.log(paths.boxes_path(modality, kind, variant), rr.Boxes2D.from_fields(show_labels=kind == "detection"),
+                    static=True)
+    _log_mask_styling(rec, variant, (40, 200, 255, 255))
+    for source, colour in B_SOURCE_COLOURS.items():
+        for axis in "xyz":
+            rec.log(paths.error_path(source, axis, variant), rr.SeriesLines(colors=colour, names=f"B {source} {axis}"),
+                    static=True)
+        rec.log(paths.estimate_path(source, variant), rr.Points3D.from_fields(radii=0.04, colors=colour), static=True)
+    rec.log(paths.modality_path(variant), rr.SeriesLines(colors=(0, 215, 255, 255), names="B modality"), static=True)
+    for i, kind in enumerate(lanes):
+        rec.log(paths.disagreement_lane_path(kind), rr.SeriesPoints(colors=_SCAN_PALETTE[i % len(_SCAN_PALETTE)],
+                                                                     names=kind, markers="circle", marker_sizes=4.0),
                 static=True)
 
 
@@ -117,15 +148,15 @@ def log_mono_pixels(cols: "Columns", modality: str, pixels: bytes | memoryview, 
              format=rr.components.ImageFormat(width=width_px, height=height_px, color_model="L", channel_datatype="U8"))
 
 
-def log_mask(cols: "Columns", mask: np.ndarray) -> None:
+def log_mask(cols: "Columns", mask: np.ndarray, *, variant: str | None = None) -> None:
     """The thermal binary mask as a segmentation overlay (class 1 = foreground; opacity is static)."""
     h, w = mask.shape[:2]
-    cols.add(paths.mask_path(), rr.SegmentationImage, buffer=np.ascontiguousarray(mask, np.uint8).tobytes(),
+    cols.add(paths.mask_path(variant), rr.SegmentationImage, buffer=np.ascontiguousarray(mask, np.uint8).tobytes(),
              format=rr.components.ImageFormat(width=w, height=h, channel_datatype="U8"))
 
 
 def log_boxes(cols: "Columns", modality: str, kind: str, boxes_xyxy_px: np.ndarray, *,
-              class_id: int, labels: Sequence[str] | None = None) -> None:
+              class_id: int, labels: Sequence[str] | None = None, variant: str | None = None) -> None:
     """Boxes of one kind on a camera image; an empty array shows none from this time on.
 
     Without ``labels`` no text is drawn (the class colour says what the box is; ``show_labels``
@@ -136,7 +167,7 @@ def log_boxes(cols: "Columns", modality: str, kind: str, boxes_xyxy_px: np.ndarr
              "class_ids": np.full(len(b), class_id, np.uint16)}
     if labels is not None or kind == "detection":
         parts["labels"] = list(labels or [])
-    cols.add_instances(paths.boxes_path(modality, kind), rr.Boxes2D, len(b), **parts)
+    cols.add_instances(paths.boxes_path(modality, kind, variant), rr.Boxes2D, len(b), **parts)
 
 
 _SCAN_PALETTE = np.array([(255, 80, 80, 255), (80, 200, 255, 255), (255, 220, 60, 255), (120, 255, 120, 255),
@@ -165,12 +196,14 @@ def log_point(cols: "Columns", path: str, position_m: np.ndarray | None) -> None
     cols.add_instances(path, rr.Points3D, len(p), positions=p)
 
 
-def log_trajectory(rec: rr.RecordingStream, path: str, positions_m: np.ndarray, *, source: str) -> None:
+def log_trajectory(rec: rr.RecordingStream, path: str, positions_m: np.ndarray, *, source: str,
+                   variant: str | None = None) -> None:
     """A whole trajectory as one line strip (static: written once, at the end of a run)."""
     p = np.asarray(positions_m, np.float32).reshape(-1, 3)
     p = p[np.isfinite(p).all(axis=1)]
     if len(p) >= 2:
-        rec.log(path, rr.LineStrips3D([p], colors=SOURCE_COLOURS[source], radii=0.008), static=True)
+        colour = SOURCE_COLOURS[source] if variant is None else B_SOURCE_COLOURS[source]
+        rec.log(path, rr.LineStrips3D([p], colors=colour, radii=0.008), static=True)
 
 
 def log_scalar(cols: "Columns", path: str, value: float) -> None:
@@ -384,6 +417,13 @@ def log_frame_note(cols: "Columns", text: str, *, level: str = "INFO") -> None:
     """A line in the check's log at the current frame's time (a frame-level event, such as a box
     that was not localized), batched with the frame's other rows."""
     cols.add(paths.LOG, rr.TextLog, text=text, level=level)
+
+
+def log_disagreement(cols: "Columns", text: str, kinds: Sequence[str]) -> None:
+    """One A/B disagreement at the frame's time: a log line and a point on each kind's lane."""
+    cols.add(paths.COMPARE_LOG, rr.TextLog, text=text, level="WARN")
+    for kind in kinds:
+        cols.add(paths.disagreement_lane_path(kind), rr.Scalars, scalars=1.0)
 
 
 def log_text(rec: rr.RecordingStream, text: str, *, level: str = "WARN") -> None:
