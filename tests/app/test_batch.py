@@ -19,8 +19,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from uav_replay.app.batch import (METRICS, BatchJob, ParamSet, aggregate, apply_overrides, is_finished, job_metrics,
-                                  load_sweep, recording_names, run_batch, summary_markdown)
+from uav_replay.app.batch import (METRICS, BatchJob, ParamSet, aggregate, is_finished, job_metrics, load_sweep,
+                                  recording_names, run_batch, summary_markdown)
+from uav_replay.app.overrides import apply_overrides
 from uav_replay.app.runner import RunParams
 from uav_replay.errors import ReplayError, UsageError
 

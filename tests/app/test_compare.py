@@ -13,7 +13,6 @@ from uav_replay.app.compare import (Disagreements, SharedDecodes, compare_frames
 from uav_replay.app.runner import Runner, RunParams
 from uav_replay.cli.main import main
 from uav_replay.errors import UsageError
-from uav_replay.pipeline.disagree import disagreement
 from uav_replay.replay.source import open_source
 from uav_replay.viz import paths, readback
 

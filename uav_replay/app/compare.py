@@ -35,18 +35,17 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from uav_replay.app.batch import FLAT_KEYS, TABLE_KEYS, apply_overrides
 from uav_replay.app.config import read_toml
+from uav_replay.app.overrides import FLAT_KEYS, NAME_RE, TABLE_KEYS, apply_overrides
 from uav_replay.app.runner import Runner, RunParams
 from uav_replay.errors import UsageError
-from uav_replay.pipeline.disagree import KINDS, DisagreeParams, Disagreement, disagreement
+from uav_replay.pipeline.disagree import KINDS, Disagreement, DisagreeParams, disagreement
 from uav_replay.pipeline.frame import FrameResult
 from uav_replay.replay.prefetch import prefetch
 from uav_replay.schemas.bundle import Bundle
 
 # What the two settings must share: they change which bundles exist, not how one is processed.
 REPLAY_KEYS = ("cameras", "every", "start_s", "end_s")
-_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
 
 
 @dataclass(frozen=True, slots=True)
@@ -117,7 +116,7 @@ def load_compare(path: str | os.PathLike, *, base: RunParams) -> CompareSpec:
     where = f"comparison {p}"
     data = dict(read_toml(p, what="comparison"))
     name = data.pop("name", None)
-    if name is not None and (not isinstance(name, str) or not _NAME_RE.match(name) or name == "A"):
+    if name is not None and (not isinstance(name, str) or not NAME_RE.match(name) or name == "A"):
         raise UsageError(f"{where}: expected a name of letters, digits and _ . + - other than 'A', found {name!r}")
     table = data.pop("compare", {})
     if not isinstance(table, dict):
