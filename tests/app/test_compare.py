@@ -96,6 +96,7 @@ def test_run_compare_logs_both_trees_marks_disagreements_and_reports_both(sim_re
     assert row["b"] == cmp["b"]["summary"]["detection"]["thermal"]["correct_rate"]
     md = (tmp_path / "ab_report" / "report.md").read_text()
     assert f"## A/B: A = the run's settings, B = {name}" in md and "### Disagreements" in md
+    assert (tmp_path / "ab_report" / "ab_error.png").stat().st_size > 10_000
     # the .rrd: A's tree as in a single run, B's boxes under A's image, one log row per disagreement
     ents = {e.lstrip("/") for e in readback.entity_paths(out)}
     assert paths.boxes_path("thermal", "detection") in ents

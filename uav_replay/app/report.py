@@ -246,6 +246,41 @@ def _position_plots(data: ReportData, out_dir: Path, tt: np.ndarray, tm: np.ndar
     return written
 
 
+def write_compare_plot(a: ReportData, b: ReportData, out_dir: str | Path, *, b_name: str,
+                       disagreement_t_s: np.ndarray | None = None) -> Path:
+    """``ab_error.png``: each source's position error (|estimate - truth|, m) over time, A solid and
+    B dotted, with the frames where A and B disagree marked on a strip below."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    fig = _figure(figsize=(10, 8))
+    axes = fig.subplots(4, 1, sharex=True, gridspec_kw={"height_ratios": [3, 3, 3, 1]})
+    for ax, name in zip(axes, ("rgb", "thermal", "fused")):
+        for who, data, style in (("A", a, "-"), (f"B {b_name}", b, ":")):
+            s = data.series.get(name)
+            if s is None or not len(s.t_s):
+                continue
+            t, e, tr = s.arrays()
+            err = np.linalg.norm(e - tr, axis=1)
+            ok = np.isfinite(err)
+            te, ye = _envelope(t[ok], err[ok])
+            ax.plot(te, ye, style, lw=1, color=_COLOURS.get(name), label=f"{who}")
+        ax.set_ylabel(f"{name} |error| (m)")
+        ax.grid(alpha=0.3)
+        _legend(ax, loc="upper right", fontsize=8)
+    ax = axes[-1]
+    if disagreement_t_s is not None and len(disagreement_t_s):
+        ax.eventplot(np.asarray(disagreement_t_s, float), colors="tab:red", lineoffsets=0.5, linelengths=0.9,
+                     linewidths=0.6)
+    ax.set_yticks([])
+    ax.set_ylabel("A/B differ")
+    ax.set_xlabel("time (s)")
+    fig.suptitle(f"A/B: position error over time (A = the run's settings, B = {b_name})")
+    fig.tight_layout()
+    path = out / "ab_error.png"
+    fig.savefig(path, dpi=110)
+    return path
+
+
 def _check_timing_plot(check_series: dict[str, dict[str, np.ndarray]], out_dir: Path) -> Path:
     """``check_timing.png``: per topic, inter-arrival interval and log_time - stamp over time.
 

@@ -224,6 +224,12 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
             # sink to confirm everything) overlaps the two.
             runner.report.check_series = _check_series(check)
             plots = write_plots(runner.report, outputs.report_dir)
+            if compare is not None:
+                from uav_replay.app.report import write_compare_plot
+
+                t_dis = [(d.t_ns - (runner.t0_ns or 0)) / 1e9 for d in found.events]
+                plots["ab_error"] = write_compare_plot(runner.report, runner_b.report, outputs.report_dir,
+                                                       b_name=compare.name, disagreement_t_s=t_dis)
         if logger_b is not None:
             logger_b.finish()  # B's trajectories; A's logger then sends every row and waits for the sink
         logger.finish()
