@@ -106,8 +106,10 @@ def test_run_compare_logs_both_trees_marks_disagreements_and_reports_both(sim_re
     assert len(texts) == dis["count"] and all(t[0].startswith("A/B differ (") for t in texts)
     first = dis["list"][0]
     assert f"thermal frame {first['frame']}" in texts[0][0]
-    t_lane, _ = readback.column(out, paths.disagreement_lane_path("detection"), "Scalars:scalars")
-    assert len(t_lane) == dis["by_kind"]["detection"]
+    t_lane, lane = readback.column(out, paths.disagreement_lane_path("detection"), "Scalars:scalars")
+    assert len(t_lane) == dis["by_kind"]["detection"] and {v[0] for v in lane} == {1.0}  # lane 1 of 5
+    _, lane = readback.column(out, paths.disagreement_lane_path("position"), "Scalars:scalars")
+    assert {v[0] for v in lane} == {4.0}
     assert readback.has_blueprint(out)
 
 

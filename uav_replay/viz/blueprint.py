@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import rerun.blueprint as rrb
 
+from uav_replay.pipeline.disagree import KINDS as DISAGREEMENT_KINDS
 from uav_replay.viz import paths
 
 
@@ -40,10 +41,11 @@ def compare_blueprint(variant: str, *, cameras: tuple[str, ...] = ("rgb", "therm
         rows.append(rrb.Horizontal(
             rrb.Spatial2DView(name=f"{names[cam]}: A (+ B in blue)", origin=image),
             rrb.Spatial2DView(name=f"{names[cam]}: B {variant}", origin=image,
-                              contents=["+ $origin", f"+ $origin/{variant}/**"]),
+                              contents=["+ $origin", "+ $origin/truth", f"+ $origin/{variant}/**"]),
         ))
     plots = rrb.Vertical(
-        rrb.TimeSeriesView(name="Disagreements (one lane per kind)", origin="compare/lane"),
+        rrb.TimeSeriesView(name="Disagreements: " + ", ".join(f"{i + 1} {k}" for i, k in enumerate(DISAGREEMENT_KINDS)),
+                           origin="compare/lane"),
         rrb.TextLogView(name="A/B disagreements", origin=paths.COMPARE_LOG),
         rrb.TimeSeriesView(name="Position error, A and B (m)", origin=paths.METRICS_ERROR),
         rrb.TimeSeriesView(name="Stage latency, A and B (ms)", origin=paths.METRICS_LATENCY),

@@ -179,7 +179,7 @@ class ReviewLogger:
 
     def log_disagreement(self, d: Disagreement) -> None:
         """An A/B disagreement, at the frame's time (set by this frame's :meth:`log_frame`)."""
-        rrd.log_disagreement(self.cols, d.text(), d.kinds)
+        rrd.log_disagreement(self.cols, d.text(), d.kinds, lanes=DISAGREEMENT_KINDS)
 
     def log_problems(self, problems: Iterable[dict[str, Any]], t0_ns: int) -> None:
         """The ``check`` problems as TextLog entries at their times."""

@@ -419,11 +419,12 @@ def log_frame_note(cols: "Columns", text: str, *, level: str = "INFO") -> None:
     cols.add(paths.LOG, rr.TextLog, text=text, level=level)
 
 
-def log_disagreement(cols: "Columns", text: str, kinds: Sequence[str]) -> None:
-    """One A/B disagreement at the frame's time: a log line and a point on each kind's lane."""
+def log_disagreement(cols: "Columns", text: str, kinds: Sequence[str], *, lanes: Sequence[str]) -> None:
+    """One A/B disagreement at the frame's time: a log line, and a point on the lane of each of its
+    ``kinds`` (lane ``i`` of ``lanes`` at height ``i + 1``, so the kinds do not cover each other)."""
     cols.add(paths.COMPARE_LOG, rr.TextLog, text=text, level="WARN")
     for kind in kinds:
-        cols.add(paths.disagreement_lane_path(kind), rr.Scalars, scalars=1.0)
+        cols.add(paths.disagreement_lane_path(kind), rr.Scalars, scalars=float(lanes.index(kind) + 1))
 
 
 def log_text(rec: rr.RecordingStream, text: str, *, level: str = "WARN") -> None:
