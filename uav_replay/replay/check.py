@@ -36,9 +36,13 @@ from uav_replay.replay.stamp_index import StampCache, stamp_index
 from uav_replay.schemas.contract import DEFAULT_CONTRACT, Contract, Role
 
 PROBLEM_KINDS: tuple[str, ...] = ("rate", "gap", "drops", "duplicate", "backwards", "jitter", "latency",
-                                  "offset", "drift", "clock_jump", "missing", "no_stamp")
+                                  "offset", "drift", "clock_jump", "missing", "no_stamp", "latency_step")
 DEFAULT_FAIL_ON: tuple[str, ...] = ("rate", "gap", "drops", "duplicate", "backwards", "jitter", "latency",
                                     "offset", "drift", "clock_jump")
+# Streams that use their camera's pooled clock model (clock.FIT_ROLES) instead of a fit of their own:
+# a 1 Hz calibration stream or a truth stream alone measures drift badly.
+SHARED_CLOCK_ROLES = frozenset({Role.RGB_EXPOSURE, Role.RGB_INFO, Role.THERMAL_INFO, Role.TRUTH_RGB_BOXES,
+                                Role.TRUTH_THERMAL_BOXES})
 # Roles a complete recording has; truth boxes are optional (only simulated recordings carry them).
 _EXPECTED_ROLES = (Role.RGB_IMAGE, Role.RGB_EXPOSURE, Role.THERMAL_IMAGE, Role.LIDAR, Role.VICON_DRONE,
                    Role.VICON_RIG)
@@ -58,6 +62,8 @@ class CheckParams:
     :param max_latency_p99_ms: corrected latency p99 limit, ms.
     :param max_offset_ms: |offset to VICON| limit, ms. :param max_drift_ppm: |drift| limit, ppm.
     :param min_drift_span_s: drift is judged only on streams at least this long (short ones are noise).
+    :param min_drift_samples: ... and with at least this many stamped messages (a 1 Hz stream of 20
+        messages crossing one latency step gave +687 ppm where its camera's 1188 frames gave -30).
     :param fail_on: problem kinds that make the check fail; the others are reported only.
     """
 
@@ -73,6 +79,7 @@ class CheckParams:
     max_offset_ms: float = 100.0
     max_drift_ppm: float = 200.0
     min_drift_span_s: float = 10.0
+    min_drift_samples: int = 100
     fail_on: tuple[str, ...] = DEFAULT_FAIL_ON
     clock: ClockParams = ClockParams()
     clock_overrides: Mapping[str, ClockOverride] = field(default_factory=dict)
@@ -149,6 +156,7 @@ class StreamReport:
     drift_se_ppm: float
     floor_ms: float
     has_stamps: bool
+    drift_note: str = ""
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -163,6 +171,7 @@ class StreamReport:
                                              (_r(v, 4) for v in self.latency_corrected_ms))),
             "offset_ms": _r(self.offset_ms, 4), "drift_ppm": _r(self.drift_ppm, 3),
             "drift_se_ppm": _r(self.drift_se_ppm, 3), "floor_ms": _r(self.floor_ms, 4),
+            "drift_note": self.drift_note,
         }
 
 
@@ -192,7 +201,8 @@ class CheckReport:
             "streams": {t: s.to_json() for t, s in self.streams.items()},
             "sensors": {n: {"offset_ms": _r(f.offset_ms, 4), "drift_ppm": _r(f.drift_ppm, 3),
                             "drift_se_ppm": _r(f.drift_se_ppm, 3), "floor_ms": _r(f.floor_ms, 4),
-                            "origin": f.origin, "jumps": [{"t_ns": t, "jump_ms": _r(j, 4)} for t, j in f.jumps]}
+                            "origin": f.origin, "jumps": [{"t_ns": t, "jump_ms": _r(j, 4)} for t, j in f.jumps],
+                            "latency_steps": [{"t_ns": t, "step_ms": _r(j, 4)} for t, j in f.latency_steps]}
                         for n, f in self.sensors.items()},
         }
 
@@ -252,8 +262,10 @@ def analyse(arrays: Mapping[str, tuple[np.ndarray, np.ndarray]], *, contract: Co
     for topic in sorted(arrays):
         log, stamp = arrays[topic]
         spec = by_topic.get(topic)
+        shared = model.sensors.get(spec.sensor) if spec is not None and spec.role in SHARED_CLOCK_ROLES else None
         rep, ser, probs = _analyse_stream(topic, log, stamp, spec=spec, params=params, start_ns=start_ns,
-                                          floor_ref_ns=floor_ref_ns)
+                                          floor_ref_ns=floor_ref_ns,
+                                          shared=shared if shared is not None and shared.origin != "none" else None)
         streams[topic], series[topic] = rep, ser
         problems.extend(probs)
     for role in _EXPECTED_ROLES:
@@ -265,6 +277,11 @@ def analyse(arrays: Mapping[str, tuple[np.ndarray, np.ndarray]], *, contract: Co
         for at_ns, jump_ms in fit.jumps:
             problems.append(Problem(sensor, "clock_jump", (at_ns - start_ns) * 1e-9,
                                     f"{sensor} clock jumped {jump_ms:+.3f} ms", at_ns, "clock_jump" in params.fail_on))
+        for at_ns, step_ms in fit.latency_steps:
+            problems.append(Problem(sensor, "latency_step", (at_ns - start_ns) * 1e-9,
+                                    f"{sensor} latency (log_time - stamp) stepped {step_ms:+.3f} ms; its stamps kept "
+                                    f"their cadence, so a latency change (exposure, transport), not a clock jump",
+                                    at_ns, "latency_step" in params.fail_on))
     problems.sort(key=lambda p: (p.t_ns, p.topic, p.kind))
     passed = not any(p.fails for p in problems)
     return CheckReport(recording, start_ns, end_ns, passed, tuple(problems), streams, dict(model.sensors), series)
@@ -275,7 +292,10 @@ def _q(a: np.ndarray, q: float) -> float:
 
 
 def _analyse_stream(topic: str, log: np.ndarray, stamp: np.ndarray, *, spec, params: CheckParams, start_ns: int,
-                    floor_ref_ns: float) -> tuple[StreamReport, StreamSeries, list[Problem]]:
+                    floor_ref_ns: float, shared: ClockFit | None = None
+                    ) -> tuple[StreamReport, StreamSeries, list[Problem]]:
+    """One stream's figures and problems; ``shared``: its sensor's pooled clock, used instead of a
+    fit of this stream alone (calibration, exposure and truth streams of a camera)."""
     fail_on = set(params.fail_on)
     probs: list[Problem] = []
 
@@ -292,8 +312,13 @@ def _analyse_stream(topic: str, log: np.ndarray, stamp: np.ndarray, *, spec, par
     st = np.where(has, stamp, log)
     periodic = nominal is None or nominal > 0
     override = params.clock_overrides.get(spec.sensor, ClockOverride()) if spec is not None else ClockOverride()
-    fit = fit_clock(topic, log, st, t_ref_ns=start_ns, params=params.clock, floor_assumed_ns=floor_ref_ns,
-                    override=override) if has_stamps else None
+    if not has_stamps:
+        fit = None
+    elif shared is not None:
+        fit = shared
+    else:
+        fit = fit_clock(topic, log, st, t_ref_ns=start_ns, params=params.clock, floor_assumed_ns=floor_ref_ns,
+                        override=override)
     if fit is not None and spec is not None and spec.sensor == REFERENCE_SENSOR:
         host = st.copy()
     elif fit is not None and fit.origin != "none":
@@ -364,17 +389,26 @@ def _analyse_stream(topic: str, log: np.ndarray, stamp: np.ndarray, *, spec, par
         if lat_c[2] > params.max_latency_p99_ms:
             problem("latency", int(log[0]), f"latency p99 {lat_c[2]:.2f} ms > {params.max_latency_p99_ms:g} ms")
     offset = drift = drift_se = floor = math.nan
+    drift_note = ""
     if fit is not None and fit.origin != "none" and periodic:
         offset, drift, drift_se, floor = fit.offset_ms, fit.drift_ppm, fit.drift_se_ppm, fit.floor_ms
         if abs(offset) > params.max_offset_ms:
             problem("offset", int(log[0]), f"clock offset {offset:+.3f} ms to VICON exceeds {params.max_offset_ms:g} ms")
         span_s = (log[-1] - log[0]) * 1e-9
-        if span_s >= params.min_drift_span_s and abs(drift) > params.max_drift_ppm:
+        if shared is not None:
+            drift_note = (f"not judged here: shares the {spec.sensor} clock model (fitted on "
+                          f"{shared.n} messages of its sensor streams)")
+        elif span_s < params.min_drift_span_s:
+            drift_note = f"not judged: {span_s:.1f} s of messages, too short (at least {params.min_drift_span_s:g} s)"
+        elif n < params.min_drift_samples:
+            drift_note = (f"not judged: {n} messages over {span_s:.1f} s, too sparse "
+                          f"(at least {params.min_drift_samples})")
+        elif abs(drift) > params.max_drift_ppm:
             problem("drift", int(log[0]), f"clock drift {drift:+.2f} ppm exceeds {params.max_drift_ppm:g} ppm")
     rep = StreamReport(
         topic=topic, role=spec.role.value if spec is not None else None, sensor=spec.sensor if spec else None,
         count=n, nominal_hz=nominal, rate_hz=rate_hz, period_ms=period_ms, jitter_std_ms=jit_std,
         jitter_p99_ms=jit_p99, gaps=tuple(gaps), drops=drops, duplicates=duplicates, backwards=backwards,
         latency_ms=lat, latency_corrected_ms=lat_c, offset_ms=offset, drift_ppm=drift, drift_se_ppm=drift_se,
-        floor_ms=floor, has_stamps=has_stamps)
+        floor_ms=floor, has_stamps=has_stamps, drift_note=drift_note)
     return rep, ser, probs

@@ -15,6 +15,20 @@ samples' lower convex hull that spans the mean time (exact, O(n) on time-ordered
 insensitive to how heavy the jitter tail is). A sensor whose clock jumps is split into segments
 where its window floors step by more than ``ClockParams.jump_threshold_ms``; each is fitted alone.
 
+Latency or clock? A step in ``log - stamp`` has two physical causes that ``y`` alone cannot tell
+apart: the stamps jumped (a clock jump: the stamp sequence moves against the host and stays) or
+the log times did (a latency change: the iPhone's exposure grew at lights-out and its mid-exposure
+stamp is sent at the exposure's end; a network hiccup). The stamps' own cadence can: a periodic
+sensor stamps on a grid of its period ``p``, and a clock jump ``J`` moves that grid's phase by ``J``
+(mod ``p``), while a latency change leaves it in place (network) or moves it by a different amount
+(half the exposure growth, while ``y`` steps by the other half). :func:`classify_step` compares the
+grid's phase shift across the step (circular mean over ``window_s`` on each side) with the shift a
+clock jump of that size would make: equal within ``max(0.3 ms, 0.1 p)``: a clock jump (new
+segment, new offset); different: a latency step (new segment for the floor, the offset carried
+over so the host map stays continuous, reported as a latency step, not a jump). Conservative: a
+latency step of a whole number of periods, or a stream whose phase cannot be read (mixed cadences,
+stamps jittering by more than ``p / 4``) is called a clock jump.
+
 Identifiability: only ``floor - offset`` is observable. VICON is the reference (offset 0, stamps
 on the host clock), so its intercept is its latency floor. A sensor's offset is reported
 *assuming its latency floor equals VICON's* unless ``[clock.<sensor>] latency_floor_ms`` gives
@@ -25,7 +39,7 @@ against the host (``log_time``) clock directly and needs no such assumption.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import Mapping
 
@@ -117,6 +131,8 @@ class ClockFit:
     :param floor_ms: lower envelope of ``log - stamp`` at ``t_ref_ns`` (= latency floor - offset), ms.
     :param t_ref_ns: host time at which offsets are expressed (default: the recording's start).
     :param jumps: ``(host_ns, jump_ms)`` per detected clock jump (the stamp's step, ms).
+    :param latency_steps: ``(host_ns, step_ms)`` per step of ``log - stamp`` that the stamps'
+        cadence attributes to a latency change (``step_ms`` > 0: latency grew); not clock jumps.
     :param origin: ``"estimated"``, ``"config"``, ``"reference"`` or ``"none"`` (too few samples).
     """
 
@@ -130,6 +146,7 @@ class ClockFit:
     segments: tuple[ClockSegment, ...] = ()
     jumps: tuple[tuple[int, float], ...] = ()
     origin: str = "estimated"
+    latency_steps: tuple[tuple[int, float], ...] = ()
 
     def segment_for(self, stamp_ns: int, *, log_time_ns: int | None = None) -> ClockSegment | None:
         """The segment in force; by host time when ``log_time_ns`` is given, else by stamp."""
@@ -327,6 +344,8 @@ def fit_clock(name: str, log_ns: np.ndarray, stamp_ns: np.ndarray, *, t_ref_ns: 
     cuts = _segment_bounds(x, y, window_ns=window_ns, threshold_ns=params.jump_threshold_ms * 1e6)
     bounds = [0, *cuts, len(x)]
     segments: list[ClockSegment] = []
+    jumps: list[tuple[int, float]] = []
+    latency_steps: list[tuple[int, float]] = []
     for lo, hi in zip(bounds[:-1], bounds[1:]):
         xs, ys = x[lo:hi], y[lo:hi]
         if override.drift_ppm is not None:  # fixed slope: intercept = min(y - slope x)
@@ -337,21 +356,64 @@ def fit_clock(name: str, log_ns: np.ndarray, stamp_ns: np.ndarray, *, t_ref_ns: 
         drift = -line.slope * 1e6
         offset_ns = (override.offset_ms * 1e6 if override.offset_ms is not None
                      else floor_assumed_ns - line.intercept_ns)
-        segments.append(ClockSegment(
+        seg = ClockSegment(
             start_log_ns=-(2**62) if lo == 0 else int(log[lo]),
             start_stamp_ns=-(2**62) if lo == 0 else int(stamp[lo]),
             offset_ns=offset_ns, drift_ppm=drift, intercept_ns=line.intercept_ns,
-            drift_se_ppm=line.slope_se * 1e6, n=len(xs)))
-    jumps = []
-    for prev, seg in zip(segments[:-1], segments[1:]):
-        at = seg.start_log_ns - t_ref_ns
-        y_prev = prev.intercept_ns - prev.drift_ppm * 1e-6 * at
-        y_next = seg.intercept_ns - seg.drift_ppm * 1e-6 * at
-        jumps.append((seg.start_log_ns, float(y_prev - y_next) * 1e-6))
+            drift_se_ppm=line.slope_se * 1e6, n=len(xs))
+        if segments:
+            prev = segments[-1]
+            at = seg.start_log_ns - t_ref_ns
+            step_ms = float((seg.intercept_ns - seg.drift_ppm * 1e-6 * at)
+                            - (prev.intercept_ns - prev.drift_ppm * 1e-6 * at)) * 1e-6
+            if classify_step(log, stamp, lo, -step_ms * 1e6, window_ns=window_ns) == "latency":
+                # the clock did not move: keep the host map continuous at the step's first stamp
+                s_rel = float(stamp[lo] - t_ref_ns)
+                host_rel = (s_rel - prev.offset_ns) / (1.0 + prev.drift_ppm * 1e-6)
+                seg = replace(seg, offset_ns=s_rel - host_rel * (1.0 + seg.drift_ppm * 1e-6))
+                latency_steps.append((seg.start_log_ns, step_ms))
+            else:
+                jumps.append((seg.start_log_ns, -step_ms))
+        segments.append(seg)
     s0 = segments[0]
     origin = "config" if override.offset_ms is not None or override.drift_ppm is not None else "estimated"
     return ClockFit(name, s0.offset_ns * 1e-6, s0.drift_ppm, s0.drift_se_ppm, s0.intercept_ns * 1e-6,
-                    len(log), t_ref_ns, tuple(segments), tuple(jumps), origin)
+                    len(log), t_ref_ns, tuple(segments), tuple(jumps), origin, tuple(latency_steps))
+
+
+def _phase(stamp_ns: np.ndarray, origin_ns: int, period_ns: float) -> tuple[float, float]:
+    """Circular mean phase of stamps on a grid of ``period_ns`` from ``origin_ns``: ``(ns, R)``,
+    the phase in ``(-p/2, p/2]`` and the resultant length (1: every stamp on one grid)."""
+    theta = 2 * np.pi * ((stamp_ns - origin_ns) % period_ns) / period_ns
+    z = complex(np.cos(theta).mean(), np.sin(theta).mean())
+    return float(np.angle(z)) / (2 * np.pi) * period_ns, abs(z)
+
+
+def classify_step(log_ns: np.ndarray, stamp_ns: np.ndarray, at: int, stamp_step_ns: float, *,
+                  window_ns: float) -> str:
+    """``"clock"`` or ``"latency"``: what moved at a step of ``log - stamp`` (see the module note).
+
+    :param log_ns: / :param stamp_ns: ``(N,) int64`` samples sorted by log time.
+    :param at: index of the first sample after the step.
+    :param stamp_step_ns: the stamps' step if it were a clock jump (``-(y_after - y_before)``), ns.
+    :param window_ns: how far on each side (host time) the stamps' cadence is read.
+    """
+    t = int(log_ns[at])
+    before = np.unique(stamp_ns[(log_ns >= t - window_ns) & (log_ns < t)])
+    after = np.unique(stamp_ns[(log_ns >= t) & (log_ns < t + window_ns)])
+    if len(before) < 4 or len(after) < 4:
+        return "clock"
+    period = float(np.median(np.concatenate([np.diff(before), np.diff(after)])))
+    if period <= 0:
+        return "clock"
+    origin = int(before[0])
+    phase_b, r_b = _phase(before, origin, period)
+    phase_a, r_a = _phase(after, origin, period)
+    if min(r_b, r_a) < 0.7:  # no single cadence to read (about p/4 of stamp jitter, or mixed streams)
+        return "clock"
+    moved = phase_a - phase_b
+    mismatch = (moved - stamp_step_ns + period / 2) % period - period / 2
+    return "clock" if abs(mismatch) <= max(0.3e6, 0.1 * period) else "latency"
 
 
 @dataclass(frozen=True, slots=True)

@@ -3,9 +3,10 @@ log times.
 
 For capture time ``c`` (host ns) of message ``i`` (``c = t0 + round(i / rate)``):
 ``stamp = c + offset + drift_ppm * 1e-6 * (c - t0)`` (+ ``jump`` from ``jump_at_s`` on), and
-``log_time = c + floor + Exp(jitter)``; a reordered message gets 1.5-2.5 extra periods of
-delay, a duplicate is delivered a second time 0.2-2 ms after the first. Messages captured
-inside the gap are never sent; other messages are dropped with ``drop_rate``. The plan lists
+``log_time = c + floor + Exp(jitter)`` (+ ``latency_step`` from ``latency_step_at_s`` on); a
+reordered message gets 1.5-2.5 extra periods of delay, a duplicate is delivered a second time
+0.2-2 ms after the first. Messages captured inside the gap are never sent; other messages are
+dropped with ``drop_rate``. The plan lists
 written messages in log-time order (ties by stamp) and keeps the bookkeeping the truth needs.
 """
 
@@ -74,6 +75,8 @@ def plan_stream(*, clock: ClockParams, rate_hz: float, duration_s: float, t0_ns:
     u = rng.random((n, 4))
     lat = floor_ns + rng.exponential(max(clock.latency_jitter_ms, 1e-9) * 1e6, n)
     rel = capture - t0_ns
+    if clock.latency_step_ms != 0.0:
+        lat = lat + np.where(rel >= clock.latency_step_at_s * NS, clock.latency_step_ms * 1e6, 0.0)
     in_gap = np.zeros(n, bool)
     gaps: list[dict[str, float]] = []
     if clock.gap_duration_s > 0:
@@ -122,6 +125,8 @@ def plan_stream(*, clock: ClockParams, rate_hz: float, duration_s: float, t0_ns:
         "gaps": gaps,
         "clock_jumps": [{"at_s": clock.jump_at_s, "jump_ms": clock.jump_ms}] if clock.jump_ms != 0.0 else [],
     }
+    if clock.latency_step_ms != 0.0:
+        truth["latency_steps"] = [{"at_s": clock.latency_step_at_s, "step_ms": clock.latency_step_ms}]
     return StreamPlan(all_idx.astype(np.int64), capture[all_idx], s, all_log, int(n), truth)
 
 

@@ -37,6 +37,10 @@ class ClockParams:
     :param gap_duration_s: length of the gap, s; 0 = no gap.
     :param jump_at_s: time of a clock jump, s since t0 (only when ``jump_ms != 0``).
     :param jump_ms: size of the stamp jump, ms; 0 = no jump.
+    :param latency_step_at_s: time from which the transport latency is larger, s since t0 (only when
+        ``latency_step_ms != 0``): the stamps keep their cadence, the log times move (an exposure that
+        grew, a network path that changed). Not a clock fault: ``check`` must still pass.
+    :param latency_step_ms: how much the latency grows (negative: shrinks) from then on, ms.
     """
 
     offset_ms: float = 0.0
@@ -50,6 +54,8 @@ class ClockParams:
     gap_duration_s: float = 0.0
     jump_at_s: float = 0.0
     jump_ms: float = 0.0
+    latency_step_at_s: float = 0.0
+    latency_step_ms: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
