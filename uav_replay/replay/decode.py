@@ -1,12 +1,15 @@
 """Message decoding into :mod:`uav_replay.schemas.records`, and header stamps read from CDR bytes.
 
-Two encodings are understood:
+Three encodings are understood:
 
 * ROS 2 CDR (``message_encoding == "cdr"``, schema encoding ``ros2msg``) through
   ``mcap_ros2.decoder.DecoderFactory``, for the types in ``records.ROS_RECORDS``;
 * Foxglove protobuf (``"protobuf"``) through ``mcap_protobuf.decoder.DecoderFactory``, for
   ``foxglove.{CompressedImage, RawImage, LaserScan, PoseInFrame, PosesInFrame, FrameTransform,
-  FrameTransforms, CameraCalibration}``.
+  FrameTransforms, CameraCalibration}``;
+* any type in any of these or in JSON (``"json"``, schema ``jsonschema`` or none, as the Foxglove
+  SDK writes it) on a role whose record has named fields (exposure, calibration, VICON poses):
+  decoded dynamically and read by field path (:mod:`uav_replay.replay.fields`).
 
 :func:`stamp_ns_of` reads ``header.stamp`` without decoding the payload, so ``check`` runs at
 disk speed.
@@ -44,6 +47,7 @@ from uav_replay.schemas.records import (
 
 CDR = "cdr"
 PROTOBUF = "protobuf"
+JSON = "json"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 
 # ROS 2 types whose first field is ``std_msgs/Header header`` (stamp at CDR body offset 0).
@@ -78,12 +82,25 @@ def cdr_stamp_ns(data: bytes, *, body_offset: int = 0) -> int | None:
     return sec * 1_000_000_000 + nanosec
 
 
-# Payload bytes :func:`stamp_ns_of` reads at most: encapsulation (4), a TFMessage's count (4), the stamp (8).
-STAMP_HEAD_BYTES = 16
+# Payload bytes a stamp is read from: CDR needs 16 (encapsulation 4, a TFMessage's count 4, the
+# stamp 8), a protobuf ``timestamp`` ~14 (~20 nested in FrameTransforms), a JSON message's stamp key
+# lies within its first ~100 (the Foxglove SDK's ``{"timestamp": {"sec": .., "nsec": ..}, ...}``).
+STAMP_HEAD_BYTES = 256
+
+
+def tf_stamp_ns(data: bytes) -> int | None:
+    """The first transform's stamp of a CDR ``tf2_msgs/msg/TFMessage``, ns (None: empty or short)."""
+    if len(data) < 8 or data[0] != 0 or data[1] not in _PLAIN_ENCAPSULATIONS:
+        return None
+    (count,) = (_U32_LE if data[1] & 1 else _U32_BE).unpack_from(data, 4)
+    return cdr_stamp_ns(data, body_offset=4) if count else None
 
 
 def stamp_ns_of(raw: Any) -> int | None:
-    """``header.stamp`` of a CDR message in ns, read straight from its bytes (no decoding).
+    """``header.stamp`` of a CDR message of a standard type in ns, read straight from its bytes.
+
+    ``Source.stamp_reader`` also reads custom ROS 2 types that lead with a header, Foxglove
+    protobuf and JSON stamps (:func:`uav_replay.replay.fields.stamp_reader`).
 
     :param raw: a :class:`~uav_replay.replay.source.RawMessage` (uses ``data``, ``schema_name``,
         ``message_encoding``).
@@ -96,11 +113,7 @@ def stamp_ns_of(raw: Any) -> int | None:
     if name in HEADER_FIRST_TYPES:
         return cdr_stamp_ns(raw.data)
     if name == TF_MESSAGE:
-        data = raw.data
-        if len(data) < 8 or data[0] != 0 or data[1] not in _PLAIN_ENCAPSULATIONS:
-            return None
-        (count,) = (_U32_LE if data[1] & 1 else _U32_BE).unpack_from(data, 4)
-        return cdr_stamp_ns(data, body_offset=4) if count else None
+        return tf_stamp_ns(raw.data)
     return None
 
 
@@ -177,14 +190,22 @@ class Decoders:
             self._protobuf_factory = ProtobufFactory()
         return self._protobuf_factory
 
-    def decoder_for(self, schema: Schema | None, message_encoding: str) -> Callable[[bytes], Record | None] | None:
+    def decoder_for(self, schema: Schema | None, message_encoding: str, *, spec=None,
+                    first_message: Callable[[], bytes | None] = lambda: None) -> Callable[[bytes], Record | None] | None:
         """A function ``bytes -> Record | None`` for one channel.
 
+        :param spec: the channel's contract row (:class:`~uav_replay.schemas.contract.StreamSpec`),
+            None for a topic outside the contract. A role with named fields whose type is not one
+            of ours, or whose fields are configured, is read by field path.
+        :param first_message: the channel's first payload (a JSON channel without a schema).
         :returns: None when the channel's type has no record of ours (skip it quietly).
         :raises DecodeUnavailable: the type is ours but its schema or encoding cannot be decoded,
             or the message encoding is unknown.
+        :raises SchemaError: a field path that the message does not have (see ``fields.FieldMap``).
         """
         name = schema.name if schema is not None else ""
+        if spec is not None and by_field_path(spec, name, message_encoding):
+            return self._by_fields(schema, message_encoding, spec, first_message)
         if message_encoding == CDR:
             if name not in ROS_RECORDS:
                 return None
@@ -223,7 +244,37 @@ class Decoders:
                 raise DecodeUnavailable(f"no protobuf decoder for schema {name!r}")
             convert = FOXGLOVE_RECORDS[name]
             return lambda data: convert(fn(data))
-        raise DecodeUnavailable(f"unknown message encoding {message_encoding!r} (expected 'cdr' or 'protobuf')")
+        raise DecodeUnavailable(f"unknown message encoding {message_encoding!r} (expected 'cdr', 'protobuf', or "
+                                f"'json' on a role read by field path)")
+
+    def _by_fields(self, schema: Schema | None, message_encoding: str, spec,
+                   first_message: Callable[[], bytes | None]) -> Callable[[bytes], Record]:
+        from uav_replay.replay.fields import FieldMap, schema_tree
+
+        tree = schema_tree(schema, message_encoding, topic=spec.topic, first_message=first_message)
+        fmap = FieldMap(spec, tree, what=schema.name if schema is not None and schema.name else message_encoding)
+        if message_encoding == JSON:
+            import json
+
+            return lambda data: fmap.record(json.loads(data))
+        factory = self._ros2 if message_encoding == CDR else self._protobuf
+        try:
+            fn = factory.decoder_for(message_encoding, schema)
+        except Exception as e:  # noqa: BLE001 - mcap-ros2 / protobuf raise assorted parse errors
+            raise DecodeUnavailable(f"cannot load schema {schema.name!r}: {e}") from e
+        if fn is None:
+            raise DecodeUnavailable(f"no decoder for schema {schema.name!r} ({message_encoding})")
+        return lambda data: fmap.record(fn(data))
+
+
+def by_field_path(spec, schema_name: str, message_encoding: str) -> bool:
+    """Whether a channel on this contract row is read by field path rather than by its type:
+    its role has named fields and they are configured, or its type is not one of ours."""
+    from uav_replay.schemas.contract import ROLE_FIELDS
+
+    if spec.role.value not in ROLE_FIELDS or message_encoding not in (CDR, PROTOBUF, JSON):
+        return False
+    return bool(spec.fields) or message_encoding == JSON or not has_record_type(schema_name)
 
 
 # -- fast path for fixed-layout ROS 2 CDR types ------------------------------------------------------

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Iterator, NamedTuple, Sequence
 
-from uav_replay.errors import ReplayError
+from uav_replay.errors import ReplayError, SchemaError
 from uav_replay.replay.decode import Decoders, DecodeUnavailable, has_record_type
 from uav_replay.replay.mcap_io import McapDamage, McapFile, RawMessage
 from uav_replay.schemas.contract import DEFAULT_CONTRACT, Contract, Role
@@ -316,8 +316,9 @@ class Source:
         if decs is None:
             decs = self._decoders[raw.file_index] = Decoders()
         try:
-            fn = decs.decoder_for(schema, raw.message_encoding)
-        except DecodeUnavailable as e:
+            fn = decs.decoder_for(schema, raw.message_encoding, spec=self.contract.by_topic().get(raw.topic),
+                                  first_message=lambda: self._first_payload(raw.file_index, raw.topic))
+        except (DecodeUnavailable, SchemaError) as e:
             self._warn_once((raw.file_index, raw.channel_id),
                             f"channel {raw.channel_id} {raw.topic!r} ({raw.schema_name or 'no schema'}) skipped: {e}")
             return None
@@ -326,6 +327,52 @@ class Source:
                             f"channel {raw.channel_id} {raw.topic!r} skipped: no record type for schema "
                             f"{raw.schema_name or '(none)'!r} with encoding {raw.message_encoding!r}")
         return fn
+
+    def _first_payload(self, file_index: int, topic: str) -> bytes | None:
+        """The first payload of ``topic`` in one file (a JSON channel without a schema is read by
+        the fields of its first message)."""
+        for raw in self._files[file_index].iter_messages(topics=frozenset([topic]), log_time_order=False):
+            return bytes(raw.data)
+        return None
+
+    def schema_of(self, file_index: int, channel_id: int):
+        """The MCAP Schema record of a channel (None: schemaless or unknown)."""
+        f = self._files[file_index]
+        ch = f.index.channels.get(channel_id)
+        return f.index.schemas.get(ch.schema_id) if ch is not None and ch.schema_id else None
+
+    def stamp_reader(self, raw: RawMessage):
+        """``bytes -> stamp ns | None`` for this message's channel (see ``fields.stamp_reader``)."""
+        from uav_replay.replay.fields import stamp_reader
+
+        return stamp_reader(self.schema_of(raw.file_index, raw.channel_id), raw.message_encoding,
+                            self.contract.by_topic().get(raw.topic), topic=raw.topic)
+
+    def check_fields(self) -> None:
+        """Resolve the field paths of every channel read by field path, before any work starts.
+
+        :raises SchemaError: a configured path the message does not have, a required field that no
+            name fits, a type without a schema (one line: topic, field, what the message has).
+        """
+        from uav_replay.replay.decode import by_field_path
+
+        specs = self.contract.by_topic()
+        for f in self._files:
+            # the channels known without reading chunks (the summary's; a file without one gets
+            # its channels checked as they are met, a failure is then a warning naming them)
+            for cid, ch in sorted(f.index.channels.items()):
+                spec = specs.get(ch.topic)
+                schema = f.index.schemas.get(ch.schema_id) if ch.schema_id else None
+                if spec is None or not by_field_path(spec, schema.name if schema else "", ch.message_encoding):
+                    continue
+                decs = self._decoders.get(f.file_index)
+                if decs is None:
+                    decs = self._decoders[f.file_index] = Decoders()
+                try:
+                    decs.decoder_for(schema, ch.message_encoding, spec=spec,
+                                     first_message=lambda: self._first_payload(f.file_index, ch.topic))
+                except DecodeUnavailable as e:
+                    raise SchemaError(f"{ch.topic}: {e}") from None
 
     def _warn_once(self, key: tuple[int, int], msg: str) -> None:
         if key in self._decode_warned:
@@ -354,13 +401,16 @@ def _log_time(m: RawMessage) -> int:
 
 
 def open_source(paths: str | os.PathLike | Iterable[str | os.PathLike], *, contract: Contract = DEFAULT_CONTRACT,
-                validate_crcs: bool = True) -> Source:
+                validate_crcs: bool = True, check_fields: bool = True) -> Source:
     """Open one MCAP file, a list of files, or a rosbag2 folder as one :class:`Source`.
 
     :param paths: a file, a folder (rosbag2: ``metadata.yaml`` order, else ``*_N.mcap`` by N),
         or a list of them (file index = position in the expanded list).
     :param validate_crcs: check chunk CRCs while reading (a mismatch drops that chunk).
+    :param check_fields: resolve the field paths of channels read by field path now
+        (:meth:`Source.check_fields`); ``info`` lists a recording without them.
     :raises ReplayError: a missing file, a file that is not MCAP, or nothing readable.
+    :raises SchemaError: see :meth:`Source.check_fields`.
     """
     files: list[McapFile] = []
     try:
@@ -387,4 +437,10 @@ def open_source(paths: str | os.PathLike | Iterable[str | os.PathLike], *, contr
     for w in missing:
         src._own_warnings.append(w)
         log.warning(w)
+    if check_fields:
+        try:
+            src.check_fields()
+        except BaseException:
+            src.close()
+            raise
     return src

@@ -35,7 +35,7 @@ import numpy as np
 import uav_replay
 from uav_replay.replay.decode import STAMP_HEAD_BYTES, stamp_ns_of
 
-FORMAT = 1  # bump when what the arrays mean changes
+FORMAT = 2  # bump when what the arrays mean changes (2: protobuf, JSON and custom-type stamps read)
 ENV = "UAV_REPLAY_CACHE"
 
 Arrays = Mapping[str, tuple[np.ndarray, np.ndarray]]
@@ -73,10 +73,26 @@ class StampIndex:
 
 def iter_stamps(source, topics: Iterable[str] | None = None, start_ns: int | None = None,
                 end_ns: int | None = None) -> Iterator[tuple[Any, int | None]]:
-    """``(raw message, header stamp ns or None)`` in log-time order, reading only the first
-    :data:`~uav_replay.replay.decode.STAMP_HEAD_BYTES` of each payload (no image is copied)."""
+    """``(raw message, sensor stamp ns or None)`` in log-time order, reading only the first
+    :data:`~uav_replay.replay.decode.STAMP_HEAD_BYTES` of each payload (no image is copied).
+
+    The stamp is ``header.stamp`` of a ROS 2 type that leads with its header (custom types
+    included), a Foxglove message's ``timestamp`` (protobuf or JSON), or the config's
+    ``[fields.<role>] stamp`` path (``Source.stamp_reader``)."""
+    per_channel = getattr(source, "stamp_reader", None)
+    readers: dict[tuple[int, int], Any] = {}
     for raw in source.iter_raw(topics, start_ns, end_ns, payload_head=STAMP_HEAD_BYTES):
-        yield raw, stamp_ns_of(raw)
+        if per_channel is None:
+            yield raw, stamp_ns_of(raw)
+            continue
+        key = (raw.file_index, raw.channel_id)
+        fn = readers.get(key, _UNSET)
+        if fn is _UNSET:
+            fn = readers[key] = per_channel(raw)
+        yield raw, fn(raw.data) if fn is not None else None
+
+
+_UNSET = object()
 
 
 def read_stamp_index(source, start_ns: int | None = None, end_ns: int | None = None) -> StampIndex:

@@ -3,6 +3,10 @@
 Everything that needs to know where a stream lives (simulator, reader, check, run) asks this
 table by *role*, never by a literal topic, so a user's recording with other topic names works
 after a ``[topics]`` section in the config file remaps roles (see :func:`with_topics`).
+
+A role also names the fields of its record (:data:`ROLE_FIELDS`); a recording whose message type
+is not one of the standard ones is read by field path (``[fields.<role>]`` in the config, see
+:func:`with_fields`, else found by name: ``replay/fields.py``).
 """
 
 from __future__ import annotations
@@ -31,6 +35,37 @@ class Role(str, Enum):
 
 
 @dataclass(frozen=True, slots=True)
+class FieldPath:
+    """Where one field of a role's record is in a message of another type.
+
+    :param path: dotted field names from the message root, e.g. ``"exposure.duration"``;
+        ``"transforms.0.header.stamp"`` indexes a sequence.
+    :param unit: the unit the message stores it in (:data:`UNITS`), None = the record's own.
+    """
+
+    path: str
+    unit: str | None = None
+
+
+# unit -> factor into the record's SI unit, per dimension
+UNITS: dict[str, dict[str, float]] = {
+    "time": {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9},
+    "length": {"m": 1.0, "cm": 1e-2, "mm": 1e-3},
+}
+
+# role -> record field -> dimension of its unit ("" = no unit). ``stamp`` (every role) is the
+# sensor stamp ``check`` and the clock fit read.
+_STAMP = {"stamp": "time", "frame_id": ""}
+ROLE_FIELDS: dict[str, dict[str, str]] = {
+    "rgb_exposure": {**_STAMP, "iso": "", "exposure_time_s": "time"},
+    "rgb_info": {**_STAMP, "width": "", "height": "", "k": "", "d": "", "distortion_model": ""},
+    "thermal_info": {**_STAMP, "width": "", "height": "", "k": "", "d": "", "distortion_model": ""},
+    "vicon_drone": {**_STAMP, "child_frame_id": "", "translation_m": "length", "rotation_xyzw": ""},
+    "vicon_rig": {**_STAMP, "child_frame_id": "", "translation_m": "length", "rotation_xyzw": ""},
+}
+
+
+@dataclass(frozen=True, slots=True)
 class StreamSpec:
     """One row of the contract.
 
@@ -39,6 +74,8 @@ class StreamSpec:
     :param ros_type: ROS 2 type, ``pkg/msg/Name``.
     :param nominal_hz: expected rate in Hz; 0 for latched / once-only streams.
     :param sensor: the physical device whose clock stamps the stream (offsets are per sensor).
+    :param fields: ``(record field, FieldPath)`` pairs from the config's ``[fields.<role>]``;
+        fields not named are found by name in the message (``replay/fields.py``).
     """
 
     role: Role
@@ -46,6 +83,14 @@ class StreamSpec:
     ros_type: str
     nominal_hz: float
     sensor: str
+    fields: tuple[tuple[str, FieldPath], ...] = ()
+
+    def field(self, name: str) -> FieldPath | None:
+        """The configured path of one record field, or None (found by name)."""
+        for key, value in self.fields:
+            if key == name:
+                return value
+        return None
 
 
 # Sensor names double as the frame-id prefix and as the config section ``[clock.<sensor>]``.
@@ -122,4 +167,31 @@ def with_topics(contract: Contract, topics: Mapping[str, str]) -> Contract:
                 f"unknown role {role_name!r} in [topics]; expected one of {', '.join(sorted(known))}"
             )
         streams = [replace(s, topic=topic) if s.role.value == role_name else s for s in streams]
+    return Contract(tuple(streams))
+
+
+def with_fields(contract: Contract, fields: Mapping[str, Mapping[str, FieldPath]]) -> Contract:
+    """Return ``contract`` with field paths per role (a config file's ``[fields.<role>]``).
+
+    :param fields: ``{role_name: {record_field: FieldPath}}``.
+    :raises UsageError: an unknown role, a field its record does not have, or a unit that is not
+        one of that field's dimension.
+    """
+    known = {r.value for r in Role}
+    streams = list(contract.streams)
+    for role_name, values in fields.items():
+        if role_name not in known:
+            raise UsageError(f"unknown role {role_name!r} in [fields.{role_name}]; expected one of "
+                             f"{', '.join(sorted(known))}")
+        allowed = ROLE_FIELDS.get(role_name, _STAMP)
+        for name, fp in values.items():
+            if name not in allowed:
+                raise UsageError(f"fields.{role_name}: unknown field {name!r}; expected one of "
+                                 f"{', '.join(sorted(allowed))}")
+            dim = allowed[name]
+            if fp.unit is not None and fp.unit not in UNITS.get(dim, {}):
+                units = ", ".join(UNITS[dim]) if dim else "none (the field has no unit)"
+                raise UsageError(f"fields.{role_name}.{name}: cannot read unit {fp.unit!r}; expected {units}")
+        pairs = tuple(sorted(values.items()))
+        streams = [replace(s, fields=pairs) if s.role.value == role_name else s for s in streams]
     return Contract(tuple(streams))
