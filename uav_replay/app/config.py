@@ -8,6 +8,10 @@ type, is a one-line :class:`~uav_replay.errors.UsageError`. Example::
     [topics]                 # role -> topic (roles: schemas.contract.Role values)
     rgb_image = "/camera/image/compressed"
 
+    [fields.rgb_exposure]    # record field -> path in the message (types that are not ours)
+    iso = "iso"              # a path, or { path = "...", unit = "..." } (s/ms/us/ns, m/cm/mm)
+    exposure_time_s = { path = "exposure.duration_ms", unit = "ms" }
+
     [clock]                  # estimator settings (ClockParams); mode = "log" | "header" | "corrected"
     mode = "corrected"
     jump_threshold_ms = 3.0
@@ -38,9 +42,9 @@ from typing import Any, Iterable, Mapping
 from uav_replay.errors import UsageError
 from uav_replay.replay.clock import ClockOverride, ClockParams, TimeMode
 from uav_replay.schemas.contract import (DEFAULT_CONTRACT, SENSOR_FLIR, SENSOR_HOKUYO, SENSOR_IPHONE, SENSOR_VICON,
-                                         Contract, with_topics)
+                                         Contract, FieldPath, with_fields, with_topics)
 
-KNOWN_SECTIONS = ("topics", "clock", "check", "sync")
+KNOWN_SECTIONS = ("topics", "fields", "clock", "check", "sync")
 CLOCK_SENSORS = (SENSOR_IPHONE, SENSOR_FLIR, SENSOR_HOKUYO, SENSOR_VICON)
 
 
@@ -119,7 +123,7 @@ def parse_config(data: Mapping[str, Any], *, contract: Contract = DEFAULT_CONTRA
     for role, topic in topics.items():
         if not isinstance(topic, str):
             raise UsageError(f"topics.{role}: expected a topic string, found {topic!r}")
-    contract = with_topics(contract, topics)
+    contract = with_fields(with_topics(contract, topics), _fields(_section(data, "fields")))
     clock = dict(_section(data, "clock"))
     mode = TimeMode.CORRECTED
     if "mode" in clock:
@@ -148,6 +152,33 @@ def parse_config(data: Mapping[str, Any], *, contract: Contract = DEFAULT_CONTRA
             raise UsageError(f"check.fail_on: unknown kind {kind!r}; expected any of {', '.join(PROBLEM_KINDS)}")
     sync = merge_dataclass(SyncConfig(), _section(data, "sync"), where="sync")
     return ReplayConfig(contract, mode, clock_params, overrides, check, sync, path)
+
+
+def _fields(section: Mapping[str, Any]) -> dict[str, dict[str, FieldPath]]:
+    """``[fields.<role>]`` tables: ``name = "path"`` or ``name = { path = "...", unit = "..." }``."""
+    out: dict[str, dict[str, FieldPath]] = {}
+    for role, table in section.items():
+        if not isinstance(table, dict):
+            raise UsageError(f"fields.{role}: expected a table of field = \"path\", found {table!r}")
+        out[role] = {}
+        for name, value in table.items():
+            where = f"fields.{role}.{name}"
+            if isinstance(value, str):
+                fp = FieldPath(value)
+            elif isinstance(value, dict):
+                extra = set(value) - {"path", "unit"}
+                if extra or not isinstance(value.get("path"), str):
+                    raise UsageError(f"{where}: expected {{ path = \"...\", unit = \"...\" }}, found {value!r}")
+                unit = value.get("unit")
+                if unit is not None and not isinstance(unit, str):
+                    raise UsageError(f"{where}: cannot read unit {unit!r}; expected a unit name such as \"ms\"")
+                fp = FieldPath(value["path"], unit)
+            else:
+                raise UsageError(f"{where}: expected a field path string, found {value!r}")
+            if not fp.path or any(not part for part in fp.path.split(".")):
+                raise UsageError(f"{where}: expected a dotted field path, found {fp.path!r}")
+            out[role][name] = fp
+    return out
 
 
 def _section(data: Mapping[str, Any], name: str) -> Mapping[str, Any]:

@@ -143,7 +143,7 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
             duration_s = min(duration_s, params.end_s)
         if params.start_s is not None:
             duration_s -= params.start_s
-        bar = tqdm(total=round(max(duration_s, 0.0), 1), unit="s rec", desc="run", disable=not progress,
+        bar = tqdm(total=max(duration_s, 0.0), unit="s rec", desc="run", disable=not progress,
                    dynamic_ncols=True, bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}, {rate_fmt}]")
         interrupted = False
         t_first = None
@@ -161,7 +161,11 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
                 if sink:
                     logger.log_frame(fr)
                 last_t = fr.t_ns
-                bar.update(round((fr.t_ns - t_first) / 1e9 - bar.n, 3) if fr.t_ns > t_first else 0)
+                # frame times (corrected clock) can run past the log-time span the total was taken
+                # from: clamp, so the bar never passes 100 % (TqdmWarning, a negative ETA)
+                done = min((fr.t_ns - t_first) / 1e9, bar.total)
+                if done > bar.n:
+                    bar.update(done - bar.n)
                 n_frames += 1
                 if progress and n_frames % 30 == 0:  # frames/s of the whole loop, not just the detector
                     bar.set_postfix_str(f"{n_frames / max(time.perf_counter() - wall_first, 1e-9):.1f} frames/s",
@@ -169,6 +173,8 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
         except KeyboardInterrupt:
             interrupted = True
         finally:
+            if not interrupted and bar.total > bar.n:
+                bar.update(bar.total - bar.n)  # the last frame comes before the recording's end
             bar.close()
         plots: dict[str, Path] = {}
         if outputs.report_dir is not None:

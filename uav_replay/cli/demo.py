@@ -40,11 +40,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"simulating {mcap} ({args.duration:.0f} s, seed {DEMO_SEED}; first use only)")
         from tqdm import tqdm
 
-        bar = tqdm(total=round(args.duration, 1), desc="simulate", disable=args.no_progress,
+        bar = tqdm(total=args.duration, desc="simulate", disable=args.no_progress,
                    bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s rec [{elapsed}<{remaining}]")
         state = {"done": 0.0}
 
         def progress(t_s: float) -> None:
+            t_s = min(t_s, args.duration)  # the last log times are past the duration (latency)
             if t_s - state["done"] >= 0.1:
                 bar.update(t_s - state["done"])
                 state["done"] = t_s
@@ -52,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             simulate_to_file(mcap, load_scenario("default", None), seed=DEMO_SEED, duration_s=args.duration,
                              progress=progress)
+            bar.update(max(0.0, args.duration - state["done"]))
         finally:
             bar.close()
     with open_source(mcap) as src:

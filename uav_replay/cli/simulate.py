@@ -34,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, args.config)
     trajectory = load_trajectory(args.trajectory) if args.trajectory else None
     duration = scenario.duration_s if args.duration is None else args.duration
-    bar = tqdm(total=round(duration, 2), unit="s", unit_scale=False, desc="simulate", disable=args.no_progress,
+    bar = tqdm(total=duration, unit="s", unit_scale=False, desc="simulate", disable=args.no_progress,
                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s rec [{elapsed}<{remaining}, "
                           "{rate_fmt}]", file=sys.stderr)
     state = {"done": 0.0}
