@@ -59,6 +59,22 @@ DEFAULTS: dict[str, tuple[str, ...]] = {
 }
 # Record fields a message may lack (the record gets its default).
 OPTIONAL = frozenset({"frame_id", "distortion_model", "d", "child_frame_id"})
+# Record fields whose value is a structure (a message or a sequence), not one number or string.
+_STRUCTURED = frozenset({"k", "d", "translation_m", "rotation_xyzw"})
+_TIME_MEMBERS = ({"sec", "seconds", "secs"}, {"nanosec", "nsec", "nanos", "nsecs"})
+
+
+def fits(name: str, dim: str, node: Any) -> bool:
+    """Whether a schema node can hold a record field: a structure for :data:`_STRUCTURED`, a
+    ``{sec, nanosec}``-like message or a number for a time, else a leaf."""
+    if node is None:
+        return False
+    if name in _STRUCTURED:
+        return isinstance(node, (dict, list)) or (isinstance(node, str) and (node.endswith("]") or "array" in node))
+    if isinstance(node, dict):
+        keys = set(node)
+        return dim == "time" and bool(keys & _TIME_MEMBERS[0])
+    return isinstance(node, str) and not node.endswith("]") and node != "array"
 
 
 # -- schema trees ---------------------------------------------------------------------------------
@@ -249,6 +265,14 @@ def _vec(value: Any, names: tuple[str, ...]) -> np.ndarray:
 
 # -- extractors -------------------------------------------------------------------------------
 
+def _describe(node: Any) -> str:
+    if isinstance(node, dict):
+        return "a message with " + ", ".join(k for k in node if not k.startswith("#"))
+    if isinstance(node, list):
+        return "a sequence of messages"
+    return f"of type {node}"
+
+
 class FieldMap:
     """The resolved path (and unit) of each record field of one channel.
 
@@ -263,15 +287,21 @@ class FieldMap:
         names = ROLE_FIELDS.get(role, {"stamp": "time"})
         for name in names:
             configured = spec.field(name)
+            dim = names[name]
             if configured is not None:
-                if tree_node(tree, configured.path) is None:
+                node = tree_node(tree, configured.path)
+                if node is None:
                     raise SchemaError(f"{spec.topic} ({what}): fields.{role}.{name} = {configured.path!r} is not "
                                       f"a field of the message; it has: {', '.join(field_names(tree))}")
+                if tree and not fits(name, dim, node):
+                    raise SchemaError(f"{spec.topic} ({what}): fields.{role}.{name} = {configured.path!r} is "
+                                      f"{_describe(node)}, which cannot hold {name}; the message has: "
+                                      f"{', '.join(field_names(tree))}")
                 self.paths[name] = (configured.path, configured.unit)
                 continue
             for cand in DEFAULTS.get(name, (name,)):
                 path, _, unit = cand.partition("|")
-                if tree_node(tree, path) is not None:
+                if fits(name, dim, tree_node(tree, path)):
                     self.paths[name] = (path, unit or None)
                     break
             else:
