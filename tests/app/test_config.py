@@ -62,10 +62,37 @@ def test_precedence_cli_over_file_over_defaults(tmp_path):
     ("[topics]\ncamera = \"/x\"\n", "unknown role 'camera'"),
     ("[sync]\nslop_ms = true\n", "sync.slop_ms: expected float"),
     ("[check\n", "is not valid TOML"),
+    ("[fields.camera]\niso = \"iso\"\n", "unknown role 'camera' in [fields.camera]"),
+    ("[fields.rgb_exposure]\nisoo = \"iso\"\n", "fields.rgb_exposure: unknown field 'isoo'"),
+    ("[fields.rgb_exposure]\nexposure_time_s = { path = \"t\", unit = \"fortnights\" }\n",
+     "fields.rgb_exposure.exposure_time_s: cannot read unit 'fortnights'; expected s, ms, us, ns"),
+    ("[fields.rgb_exposure]\niso = { path = \"iso\", unit = \"ms\" }\n", "fields.rgb_exposure.iso: cannot read unit 'ms'"),
+    ("[fields.rgb_exposure]\niso = 3\n", "fields.rgb_exposure.iso: expected a field path string, found 3"),
+    ("[fields.rgb_exposure]\niso = { where = \"iso\" }\n", "fields.rgb_exposure.iso: expected { path"),
+    ("[fields.rgb_exposure]\niso = \"a..b\"\n", "expected a dotted field path, found 'a..b'"),
+    ("[fields]\nrgb_exposure = \"iso\"\n", "fields.rgb_exposure: expected a table"),
 ])
 def test_bad_config_is_a_usage_error(tmp_path, text, words):
     with pytest.raises(UsageError, match=__import__("re").escape(words)):
         load_config(write(tmp_path, text))
+
+
+def test_fields_map_record_fields_to_paths_with_units(tmp_path):
+    from uav_replay.schemas.contract import FieldPath, Role
+
+    cfg = load_config(write(tmp_path, """
+[fields.rgb_exposure]
+iso = "gain.iso"
+exposure_time_s = { path = "exposure.duration", unit = "ms" }
+[fields.vicon_drone]
+translation_m = { path = "pose.position", unit = "mm" }
+"""))
+    spec = cfg.contract.spec(Role.RGB_EXPOSURE)
+    assert spec.field("iso") == FieldPath("gain.iso")
+    assert spec.field("exposure_time_s") == FieldPath("exposure.duration", "ms")
+    assert spec.field("stamp") is None  # found by name
+    assert cfg.contract.spec(Role.VICON_DRONE).field("translation_m") == FieldPath("pose.position", "mm")
+    assert cfg.contract.spec(Role.VICON_RIG).fields == ()
 
 
 def test_missing_file_and_ignored_sections(tmp_path):

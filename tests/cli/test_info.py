@@ -76,3 +76,16 @@ def test_errors_exit_2(tmp_path, capsys) -> None:
     assert main(["info", str(tmp_path / "missing.mcap")]) == 2
     err = capsys.readouterr().err
     assert "missing.mcap" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_channel_read_by_field_path_shows_its_paths_or_why_not(sim_recording, tmp_path, capsys) -> None:
+    from tests.replay.foreign import shutter_config, write_custom_exposure_copy
+
+    rig = write_custom_exposure_copy(sim_recording, tmp_path / "shutter.mcap", shutter=True)
+    assert main(["info", str(rig)]) == 0  # info lists a recording whose fields need a config line
+    out = capsys.readouterr().out
+    assert "cannot be read: /iphone/exposure (rig_msgs/msg/Shutter): no field for rgb_exposure.exposure_time_s" in out
+    assert main(["info", str(rig), "--config", str(shutter_config(tmp_path / "s.toml"))]) == 0
+    out = capsys.readouterr().out
+    assert "read by field path: stamp <- header.stamp, frame_id <- header.frame_id, iso <- sensitivity, " \
+           "exposure_time_s <- exposure.duration_ms [ms]" in out

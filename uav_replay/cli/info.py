@@ -1,6 +1,8 @@
 """``uav-replay info FILE... [--json]``: what a recording holds, like ``mcap info``.
 
-Channels with their types, message counts and rates, time range, duration, size, compression.
+Channels with their types, message counts and rates, time range, duration, size, compression;
+for a channel read by field path (a type that is not one of ours on a role with named fields),
+the path each record field is read from, or why it cannot be read.
 Counts come from the summary's statistics when every file has them; otherwise the files are
 streamed once (file order, payloads not decoded) and rates are measured per channel.
 ``--json`` prints one object for one FILE, a list for several.
@@ -21,6 +23,7 @@ def register(subparsers: Any) -> None:
                               description=__doc__.splitlines()[0])
     p.add_argument("files", nargs="+", metavar="FILE", help="MCAP file, rosbag2 folder")
     p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.add_argument("--config", help="TOML config: [topics] and [fields.<role>] say which channel plays which role")
     p.set_defaults(func=run)
 
 
@@ -43,6 +46,7 @@ def describe(src: Source, name: str) -> dict[str, Any]:
         start_ns = min(first.values()) if first else None
         end_ns = max(last.values()) if last else None
     duration_s = (end_ns - start_ns) / 1e9 if start_ns is not None and end_ns is not None else 0.0
+    fields = src.field_maps()
     channels = []
     for c in infos:
         if streamed:
@@ -57,6 +61,7 @@ def describe(src: Source, name: str) -> dict[str, Any]:
             "message_encoding": c.message_encoding, "message_count": n,
             "rate_hz": None if rate is None else round(rate, 3),
             "role": (r.value if (r := src.contract.role_of(c.topic)) is not None else None),
+            **({"fields": fields[c.topic]} if c.topic in fields else {}),
         })
     compression: set[str] = set()
     chunks = 0
@@ -119,6 +124,11 @@ def format_text(d: dict[str, Any]) -> str:
         rate = f"{c['rate_hz']:9.2f} Hz" if c["rate_hz"] is not None else "        - Hz"
         lines.append(f"  ({c['id']:>2}) {c['topic']:<{width}} {c['message_count']:>8} msgs {rate} : "
                      f"{c['schema_name'] or '(no schema)'} [{c['schema_encoding'] or '-'}/{c['message_encoding']}]")
+        f = c.get("fields")
+        if isinstance(f, dict):
+            lines.append(f"       read by field path: {', '.join(f'{k} <- {v}' for k, v in f.items())}")
+        elif f is not None:
+            lines.append(f"       cannot be read: {f}")
     lines.append(f"metadata:    {', '.join(d['metadata']) or '-'}")
     if d["recovered"]:
         lines.append(f"damaged:     {d['bytes_dropped']} bytes dropped")
@@ -127,9 +137,12 @@ def format_text(d: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from uav_replay.app.config import load_config
+
+    contract = load_config(getattr(args, "config", None)).contract
     results = []
     for name in args.files:
-        with open_source(name) as src:
+        with open_source(name, contract=contract, check_fields=False) as src:
             results.append(describe(src, name))
     if args.json:
         print(json.dumps(results[0] if len(results) == 1 else results, indent=2))

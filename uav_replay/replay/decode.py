@@ -31,6 +31,7 @@ from typing import Any, Callable
 import numpy as np
 from mcap.records import Schema
 
+from uav_replay.replay.fields import ROS2_FIELD, ROS2_PRIMITIVES, ros2_sections
 from uav_replay.schemas.records import (
     ROS_RECORDS,
     CameraInfoRecord,
@@ -114,6 +115,51 @@ def stamp_ns_of(raw: Any) -> int | None:
         return cdr_stamp_ns(raw.data)
     if name == TF_MESSAGE:
         return tf_stamp_ns(raw.data)
+    return None
+
+
+def stamp_reader(schema: Any, message_encoding: str, spec: StreamSpec | None, *,
+                 topic: str = "") -> Callable[[bytes], int | None] | None:
+    """A function reading a channel's sensor stamp (ns) from the head of its payload
+    (:data:`STAMP_HEAD_BYTES`): a leading ``header`` (ROS 2 CDR, custom types included: the ROS
+    convention), a protobuf field walked on the wire by its field numbers (Foxglove's
+    ``timestamp``, ``transforms.0.timestamp``), a JSON key; or None
+    when this channel's stamp is not readable that way (then ``check`` uses log time, and says so).
+
+    :param spec: the channel's contract row (its configured ``stamp`` path), None = defaults.
+    """
+    from uav_replay.errors import SchemaError
+    from uav_replay.replay.fields import DEFAULTS, json_stamp_reader, pb_stamp_reader, ros2_lead_stamp, schema_tree, tree_node
+
+    configured = spec.field("stamp") if spec is not None else None
+    if message_encoding == CDR:
+        if configured is None and schema is not None and schema.name == TF_MESSAGE:
+            return tf_stamp_ns
+        if configured is None and schema is not None and schema.name in HEADER_FIRST_TYPES:
+            return cdr_stamp_ns
+        if schema is None or schema.encoding != "ros2msg":
+            return None
+        try:
+            lead = ros2_lead_stamp(schema.data.decode("utf-8"))
+        except UnicodeDecodeError:
+            return None
+        if lead is None or (configured is not None and configured.path != lead):
+            return None
+        return cdr_stamp_ns
+    paths = [configured.path] if configured is not None else list(DEFAULTS["stamp"])
+    if message_encoding == JSON:
+        return json_stamp_reader(paths, configured.unit if configured is not None else None)
+    if message_encoding == PROTOBUF:
+        try:
+            tree = schema_tree(schema, message_encoding, topic=topic, first_message=lambda: None)
+        except SchemaError:
+            return None
+        if isinstance(tree.get("transforms"), list) and configured is None:
+            paths.insert(0, "transforms.0.timestamp")  # foxglove.FrameTransforms: the first one's
+        for p in paths:
+            fn = pb_stamp_reader(tree, p) if tree_node(tree, p) is not None else None
+            if fn is not None:
+                return fn
     return None
 
 
@@ -249,10 +295,7 @@ class Decoders:
 
     def _by_fields(self, schema: Schema | None, message_encoding: str, spec,
                    first_message: Callable[[], bytes | None]) -> Callable[[bytes], Record]:
-        from uav_replay.replay.fields import FieldMap, schema_tree
-
-        tree = schema_tree(schema, message_encoding, topic=spec.topic, first_message=first_message)
-        fmap = FieldMap(spec, tree, what=schema.name if schema is not None and schema.name else message_encoding)
+        fmap = field_map(schema, message_encoding, spec, first_message)
         if message_encoding == JSON:
             import json
 
@@ -265,6 +308,17 @@ class Decoders:
         if fn is None:
             raise DecodeUnavailable(f"no decoder for schema {schema.name!r} ({message_encoding})")
         return lambda data: fmap.record(fn(data))
+
+
+def field_map(schema: Schema | None, message_encoding: str, spec, first_message: Callable[[], bytes | None]):
+    """The resolved :class:`~uav_replay.replay.fields.FieldMap` of a channel read by field path.
+
+    :raises SchemaError: see :class:`~uav_replay.replay.fields.FieldMap`.
+    """
+    from uav_replay.replay.fields import FieldMap, schema_tree
+
+    tree = schema_tree(schema, message_encoding, topic=spec.topic, first_message=first_message)
+    return FieldMap(spec, tree, what=schema.name if schema is not None and schema.name else message_encoding)
 
 
 def by_field_path(spec, schema_name: str, message_encoding: str) -> bool:
@@ -283,21 +337,10 @@ class _NotFast(Exception):
     """The payload does not fit the fast path (the caller falls back to the dynamic decoder)."""
 
 
-_PRIMITIVES = frozenset({"bool", "byte", "char", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64",
-                         "uint64", "float32", "float64", "string", "wstring"})
-_FIELD = re.compile(r"^([A-Za-z0-9_/]+)(\[[0-9<=]*\])?\s+([A-Za-z0-9_]+)")
-
-
-def _sections(text: str) -> tuple[str, dict[str, str]]:
-    """A ros2msg schema split into its top-level text and ``{"pkg/Name": text}`` of its dependencies."""
-    parts = re.split(r"^={10,}\s*$", text, flags=re.M)
-    deps: dict[str, str] = {}
-    for part in parts[1:]:
-        lines = part.strip("\n").split("\n", 1)
-        head = lines[0].strip()
-        if head.startswith("MSG:"):
-            deps[head[4:].strip().replace("/msg/", "/")] = lines[1] if len(lines) > 1 else ""
-    return parts[0], deps
+# the ros2msg grammar is shared with the field-path reader (replay/fields.py)
+_PRIMITIVES = ROS2_PRIMITIVES
+_FIELD = ROS2_FIELD
+_sections = ros2_sections
 
 
 def _flatten(text: str, deps: dict[str, str], pkg: str, depth: int = 0) -> tuple[str, ...]:

@@ -16,13 +16,12 @@ opened: a path that does not exist, a required field that nothing fits, a type w
 is one :class:`~uav_replay.errors.SchemaError` line naming the topic, the field and what the
 message has (exit 2, before any work starts).
 
-:func:`stamp_reader` reads the sensor stamp without decoding, from the first
-:data:`~uav_replay.replay.decode.STAMP_HEAD_BYTES` of a payload, for ``check`` and the clock fit:
-a leading ``header`` (ROS 2 CDR: the ROS convention), a protobuf field walked on the wire by
-its field numbers (Foxglove's ``timestamp``, ``transforms.0.timestamp``), a JSON key.
-
 Time values are ``{sec, nanosec}`` (ROS), ``{seconds, nanos}`` (protobuf), ``{sec, nsec}``
 (Foxglove JSON) objects, or numbers in the field's unit (default s).
+
+The stamp helpers (:func:`pb_stamp_reader`, :func:`json_stamp_reader`, :func:`ros2_lead_stamp`)
+serve :func:`uav_replay.replay.decode.stamp_reader`, which reads the sensor stamp without
+decoding, from the first ``STAMP_HEAD_BYTES`` of a payload, for ``check`` and the clock fit.
 """
 
 from __future__ import annotations
@@ -79,16 +78,39 @@ def fits(name: str, dim: str, node: Any) -> bool:
 
 # -- schema trees ---------------------------------------------------------------------------------
 
-_PRIMS = frozenset({"bool", "byte", "char", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64",
+ROS2_PRIMITIVES = frozenset({"bool", "byte", "char", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64",
                     "uint64", "float32", "float64", "string", "wstring"})
-_FIELD = re.compile(r"^([A-Za-z0-9_/]+)(\[[0-9<=]*\])?\s+([A-Za-z0-9_]+)")
+ROS2_FIELD = re.compile(r"^([A-Za-z0-9_/]+)(\[[0-9<=]*\])?\s+([A-Za-z0-9_]+)")  # type[array] name
+
+
+def ros2_sections(text: str) -> tuple[str, dict[str, str]]:
+    """A ros2msg schema split into its top-level text and ``{"pkg/Name": text}`` of its dependencies."""
+    parts = re.split(r"^={10,}\s*$", text, flags=re.M)
+    deps: dict[str, str] = {}
+    for part in parts[1:]:
+        lines = part.strip("\n").split("\n", 1)
+        head = lines[0].strip()
+        if head.startswith("MSG:"):
+            deps[head[4:].strip().replace("/msg/", "/")] = lines[1] if len(lines) > 1 else ""
+    return parts[0], deps
+
+
+def ros2_lead_stamp(text: str) -> str | None:
+    """The stamp path a ros2msg type's first field puts at CDR body offset 0 (``header.stamp`` for
+    a leading ``std_msgs/Header header``, ``stamp`` for a leading ``builtin_interfaces/Time stamp``)."""
+    for line in ros2_sections(text)[0].splitlines():
+        m = ROS2_FIELD.match(line.split("#", 1)[0].strip())
+        if m:
+            if m.group(2):
+                return None
+            return {("std_msgs/Header", "header"): "header.stamp", ("Header", "header"): "header.stamp",
+                    ("builtin_interfaces/Time", "stamp"): "stamp"}.get((m.group(1).replace("/msg/", "/"), m.group(3)))
+    return None
 
 
 def ros2_tree(name: str, text: str) -> Tree:
     """The field tree of a ros2msg schema (top-level ``.msg`` plus its ``MSG:`` dependencies)."""
-    from uav_replay.replay.decode import _sections
-
-    top, deps = _sections(text)
+    top, deps = ros2_sections(text)
     deps.setdefault("builtin_interfaces/Time", "int32 sec\nuint32 nanosec\n")
     deps.setdefault("builtin_interfaces/Duration", "int32 sec\nuint32 nanosec\n")
     deps.setdefault("std_msgs/Header", "builtin_interfaces/Time stamp\nstring frame_id\n")
@@ -99,11 +121,11 @@ def ros2_tree(name: str, text: str) -> Tree:
         out: Tree = {}
         for line in body.splitlines():
             line = line.split("#", 1)[0].strip()
-            m = _FIELD.match(line)
+            m = ROS2_FIELD.match(line)
             if not m or re.match(r"^\S+\s+[A-Z0-9_]+\s*=", line):
                 continue  # blank, comment or constant
             ftype, arr, fname = m.group(1), m.group(2) or "", m.group(3)
-            if ftype in _PRIMS:
+            if ftype in ROS2_PRIMITIVES:
                 out[fname] = ftype + arr
                 continue
             full = ftype.replace("/msg/", "/")
@@ -415,7 +437,7 @@ def _pb_field(b: bytes, lo: int, hi: int, number: int, index: int = 0) -> tuple[
     return None
 
 
-def _pb_stamp_reader(tree: Tree, path: str) -> Callable[[bytes], int | None] | None:
+def pb_stamp_reader(tree: Tree, path: str) -> Callable[[bytes], int | None] | None:
     hops: list[tuple[int, int]] = []
     node: Any = tree
     parts = path.split(".")
@@ -470,7 +492,7 @@ def _pb_stamp_reader(tree: Tree, path: str) -> Callable[[bytes], int | None] | N
 _JSON_STAMP = r'"{key}"\s*:\s*\{{\s*"(?:sec|seconds|secs)"\s*:\s*(-?\d+)\s*,\s*"(?:nsec|nanosec|nanos|nsecs)"\s*:\s*(\d+)'
 
 
-def _json_stamp_reader(paths: list[str], unit: str | None) -> Callable[[bytes], int | None]:
+def json_stamp_reader(paths: list[str], unit: str | None) -> Callable[[bytes], int | None]:
     """Tries each path on the parsed message; a payload cut to its head falls back to finding the
     last key of a path followed by a ``{sec, nsec}`` object in the bytes."""
     keys = [re.compile(_JSON_STAMP.format(key=re.escape(p.split(".")[-1])).encode()) for p in paths]
@@ -496,53 +518,5 @@ def _json_stamp_reader(paths: list[str], unit: str | None) -> Callable[[bytes], 
     return read
 
 
-def stamp_reader(schema: Any, message_encoding: str, spec: StreamSpec | None, *,
-                 topic: str = "") -> Callable[[bytes], int | None] | None:
-    """A function reading a channel's sensor stamp (ns) from the head of its payload, or None
-    when this channel's stamp is not readable that way (then ``check`` uses log time, and says so).
-
-    :param spec: the channel's contract row (its configured ``stamp`` path), None = defaults.
-    """
-    configured = spec.field("stamp") if spec is not None else None
-    if message_encoding == "cdr":
-        from uav_replay.replay.decode import HEADER_FIRST_TYPES, TF_MESSAGE, cdr_stamp_ns, tf_stamp_ns
-
-        if configured is None and schema is not None and schema.name == TF_MESSAGE:
-            return tf_stamp_ns
-        if configured is None and schema is not None and schema.name in HEADER_FIRST_TYPES:
-            return cdr_stamp_ns
-        if schema is None or schema.encoding != "ros2msg":
-            return None
-
-        try:
-            text = schema.data.decode("utf-8")
-        except UnicodeDecodeError:
-            return None
-        first = next((m for m in (_FIELD.match(ln.split("#", 1)[0].strip())
-                                  for ln in re.split(r"^={10,}\s*$", text, flags=re.M)[0].splitlines()) if m), None)
-        if first is None:
-            return None
-        ftype, fname = first.group(1).replace("/msg/", "/"), first.group(3)
-        lead = {("std_msgs/Header", "header"): "header.stamp", ("Header", "header"): "header.stamp",
-                ("builtin_interfaces/Time", "stamp"): "stamp"}.get((ftype, fname))
-        if lead is None or (configured is not None and configured.path != lead) or first.group(2):
-            return None
-        return cdr_stamp_ns
-    paths = [configured.path] if configured is not None else list(DEFAULTS["stamp"])
-    if message_encoding == "json":
-        return _json_stamp_reader(paths, configured.unit if configured is not None else None)
-    if message_encoding == "protobuf":
-        try:
-            tree = schema_tree(schema, message_encoding, topic=topic, first_message=lambda: None)
-        except SchemaError:
-            return None
-        if isinstance(tree.get("transforms"), list) and configured is None:
-            paths.insert(0, "transforms.0.timestamp")  # foxglove.FrameTransforms: the first one's
-        for p in paths:
-            fn = _pb_stamp_reader(tree, p) if tree_node(tree, p) is not None else None
-            if fn is not None:
-                return fn
-    return None
-
-
-__all__ = ["FieldMap", "FieldPath", "schema_tree", "stamp_reader", "field_names", "tree_node", "get_path"]
+__all__ = ["FieldMap", "FieldPath", "schema_tree", "pb_stamp_reader", "json_stamp_reader", "field_names",
+           "tree_node", "get_path", "ros2_sections"]

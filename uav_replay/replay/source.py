@@ -342,11 +342,36 @@ class Source:
         return f.index.schemas.get(ch.schema_id) if ch is not None and ch.schema_id else None
 
     def stamp_reader(self, raw: RawMessage):
-        """``bytes -> stamp ns | None`` for this message's channel (see ``fields.stamp_reader``)."""
-        from uav_replay.replay.fields import stamp_reader
+        """``bytes -> stamp ns | None`` for this message's channel (see ``decode.stamp_reader``)."""
+        from uav_replay.replay.decode import stamp_reader
 
         return stamp_reader(self.schema_of(raw.file_index, raw.channel_id), raw.message_encoding,
                             self.contract.by_topic().get(raw.topic), topic=raw.topic)
+
+    def field_maps(self) -> dict[str, "dict[str, str] | str"]:
+        """Per topic read by field path: ``{record field: "path [unit]"}``, or the one-line reason
+        it cannot be read (what :meth:`check_fields` raises). Only the channels known without
+        reading chunks (the summary's; a file without one gets its channels checked as they are
+        met, a failure then being a warning naming them)."""
+        from uav_replay.replay.decode import by_field_path, field_map
+
+        specs = self.contract.by_topic()
+        out: dict[str, dict[str, str] | str] = {}
+        for f in self._files:
+            for cid, ch in sorted(f.index.channels.items()):
+                spec = specs.get(ch.topic)
+                schema = f.index.schemas.get(ch.schema_id) if ch.schema_id else None
+                if spec is None or ch.topic in out or not by_field_path(spec, schema.name if schema else "",
+                                                                        ch.message_encoding):
+                    continue
+                try:
+                    fmap = field_map(schema, ch.message_encoding, spec,
+                                     lambda f=f, t=ch.topic: self._first_payload(f.file_index, t))
+                except SchemaError as e:
+                    out[ch.topic] = str(e)
+                    continue
+                out[ch.topic] = {k: p + (f" [{u}]" if u else "") for k, (p, u) in fmap.paths.items()}
+        return out
 
     def check_fields(self) -> None:
         """Resolve the field paths of every channel read by field path, before any work starts.
@@ -354,25 +379,9 @@ class Source:
         :raises SchemaError: a configured path the message does not have, a required field that no
             name fits, a type without a schema (one line: topic, field, what the message has).
         """
-        from uav_replay.replay.decode import by_field_path
-
-        specs = self.contract.by_topic()
-        for f in self._files:
-            # the channels known without reading chunks (the summary's; a file without one gets
-            # its channels checked as they are met, a failure is then a warning naming them)
-            for cid, ch in sorted(f.index.channels.items()):
-                spec = specs.get(ch.topic)
-                schema = f.index.schemas.get(ch.schema_id) if ch.schema_id else None
-                if spec is None or not by_field_path(spec, schema.name if schema else "", ch.message_encoding):
-                    continue
-                decs = self._decoders.get(f.file_index)
-                if decs is None:
-                    decs = self._decoders[f.file_index] = Decoders()
-                try:
-                    decs.decoder_for(schema, ch.message_encoding, spec=spec,
-                                     first_message=lambda: self._first_payload(f.file_index, ch.topic))
-                except DecodeUnavailable as e:
-                    raise SchemaError(f"{ch.topic}: {e}") from None
+        for value in self.field_maps().values():
+            if isinstance(value, str):
+                raise SchemaError(value)
 
     def _warn_once(self, key: tuple[int, int], msg: str) -> None:
         if key in self._decode_warned:
