@@ -62,3 +62,13 @@ def test_unusable_input_exits_2(recs, tmp_path, capsys):
     assert main(["check", str(recs[0]), "--fail-on", "nonsense"]) == 2
     err = capsys.readouterr().err
     assert "nope" in err and "nonsense" in err
+
+
+def test_text_says_why_drift_was_not_judged(recs, capsys):
+    assert main(["check", str(recs[0])]) == 0
+    notes = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("note drift")]
+    assert any("/hokuyo/scan: not judged: 2.0 s of messages, too short (at least 10 s)" in ln for ln in notes)
+    assert main(["check", str(recs[0]), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert "too short" in doc["streams"]["/vicon/rig/rig"]["drift_note"]
+    assert all("latency_steps" in s for s in doc["sensors"].values())

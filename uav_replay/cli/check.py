@@ -69,6 +69,9 @@ def _print_text(report) -> None:
               f"{_fmt(s.jitter_p99_ms, '.2f'):>8} {len(s.gaps):>4} {s.drops:>5} {s.duplicates:>4} {s.backwards:>4} "
               f"{_fmt(s.latency_ms[1], '.2f'):>8} {_fmt(s.offset_ms, '+.3f'):>9} {_fmt(s.drift_ppm, '+.2f'):>8}")
     print("(ms; offset to VICON assumes equal latency floors unless configured; drift in ppm)")
+    for topic, s in report.streams.items():
+        if s.drift_note:
+            print(f"note drift      {topic}: {s.drift_note}")
     for p in report.problems:
         print(p.line())
     print("PASS" if report.passed else "FAIL")
