@@ -122,3 +122,44 @@ def test_exposure_from_a_schemaless_json_channel():
     rec = dec(first)
     assert isinstance(rec, ExposureRecord) and (rec.iso, rec.exposure_time_s, rec.stamp_ns) == (800.0, 0.02, 10**9)
     assert np.isclose(dec(b'{"timestamp": {"sec": 2, "nsec": 0}, "iso": 2304, "exposure_time": 0.033}').iso, 2304)
+
+
+def _rig_exposure_protobuf():
+    """A rig's own protobuf exposure type (Timestamp, double iso, Duration exposure), its
+    FileDescriptorSet as an MCAP protobuf schema carries it, and one serialized message."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, duration_pb2, message_factory, timestamp_pb2
+
+    fds = descriptor_pb2.FileDescriptorSet()
+    for dep in (timestamp_pb2, duration_pb2):
+        dep.DESCRIPTOR.CopyToProto(fds.file.add())
+    f = fds.file.add(name="rig/exposure.proto", package="rig", syntax="proto3",
+                     dependency=["google/protobuf/timestamp.proto", "google/protobuf/duration.proto"])
+    m = f.message_type.add(name="Exposure")
+    m.field.add(name="timestamp", number=1, type=11, type_name=".google.protobuf.Timestamp", label=1)
+    m.field.add(name="iso", number=2, type=1, label=1)
+    m.field.add(name="exposure", number=3, type=11, type_name=".google.protobuf.Duration", label=1)
+    pool = descriptor_pool.DescriptorPool()
+    for fp in fds.file:
+        pool.Add(fp)
+    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName("rig.Exposure"))
+    msg = cls()
+    msg.timestamp.seconds, msg.timestamp.nanos, msg.iso = 1_700_000_000, 250_000_000, 1600.0
+    msg.exposure.seconds, msg.exposure.nanos = 0, 33_000_000
+    return _schema("rig.Exposure", "protobuf", fds.SerializeToString()), msg.SerializeToString()
+
+
+def test_a_rig_protobuf_exposure_type_with_zero_config():
+    schema, data = _rig_exposure_protobuf()
+    rec = Decoders().decoder_for(schema, "protobuf", spec=_spec(Role.RGB_EXPOSURE))(data)
+    assert isinstance(rec, ExposureRecord)
+    assert (rec.stamp_ns, rec.iso, rec.exposure_time_s) == (1_700_000_000_250_000_000, 1600.0, pytest.approx(0.033))
+    assert stamp_reader(schema, "protobuf", None)(data[:STAMP_HEAD_BYTES]) == 1_700_000_000_250_000_000
+
+
+def test_a_foxglove_json_frame_transform_is_a_vicon_pose():
+    msg = {"timestamp": {"sec": 4, "nsec": 5}, "parent_frame_id": "world", "child_frame_id": "phantom",
+           "translation": {"x": 1.0, "y": 2.0, "z": 3.0}, "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+    data = json.dumps(msg).encode()
+    rec = Decoders().decoder_for(None, "json", spec=_spec(Role.VICON_DRONE), first_message=lambda: data)(data)
+    assert (rec.stamp_ns, rec.parent_frame, rec.child_frame) == (4_000_000_005, "world", "phantom")
+    assert rec.translation_m.tolist() == [1.0, 2.0, 3.0]

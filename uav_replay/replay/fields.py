@@ -43,7 +43,7 @@ Tree = dict[str, Any]
 # record field -> paths tried in order when the config names none; a trailing ``|ms`` gives the unit.
 DEFAULTS: dict[str, tuple[str, ...]] = {
     "stamp": ("header.stamp", "timestamp", "stamp", "header.timestamp", "time"),
-    "frame_id": ("header.frame_id", "frame_id"),
+    "frame_id": ("header.frame_id", "frame_id", "parent_frame_id"),
     "iso": ("iso", "iso_speed", "sensitivity", "gain_iso"),
     "exposure_time_s": ("exposure_time", "exposure_time_s", "exposure_s", "exposure.duration", "exposure",
                         "shutter_s", "exposure_time_ms|ms", "exposure_ms|ms", "exposure_time_us|us",
