@@ -41,10 +41,11 @@ def stepped(tmp_path_factory):
     path = tmp_path_factory.mktemp("lat") / "steps.mcap"
     simulate_to_file(path, _scenario(latency_step_at_s=1.5, latency_step_ms=5.5), seed=4, duration_s=3.0)
     with open_source(path) as src:
-        return check_recording(src, cache=False)
+        return path, check_recording(src, cache=False)
 
 
 def test_latency_steps_pass_with_warnings_naming_them(stepped):
+    _, stepped = stepped
     assert stepped.passed, [p.line() for p in stepped.problems if p.fails]
     steps = {p.topic: p for p in stepped.problems if p.kind == "latency_step"}
     assert set(steps) == {"iphone", "hokuyo"}
@@ -67,6 +68,7 @@ def test_a_real_clock_jump_still_fails(tmp_path):
 
 
 def test_calibration_shares_its_camera_clock_and_is_not_judged_alone(stepped):
+    _, stepped = stepped
     info = stepped.streams["/iphone/camera_info"]
     assert info.offset_ms == pytest.approx(stepped.sensors["iphone"].offset_ms)
     assert "shares the iphone clock model" in info.drift_note
@@ -111,3 +113,29 @@ def test_stamp_jumps_stay_clock_jumps(jump_ms):
     fit = fit_clock("s", log, stamp, t_ref_ns=T0)
     assert len(fit.jumps) == 1 and fit.latency_steps == ()
     assert fit.jumps[0][1] == pytest.approx(jump_ms, abs=0.5)
+
+
+def test_auto_exposure_with_mid_exposure_stamps_is_latency_not_a_clock_jump(stepped):
+    """The issue's rig: the iPhone stamps mid-exposure and sends at the exposure's end, so as the
+    AE lengthens the exposure at lights-out, stamps move by half the growth and log times by all of
+    it (applied here to the simulated flight's iPhone streams from its own exposure track)."""
+    from uav_replay.replay.check import CheckParams, analyse
+    from uav_replay.replay.stamp_index import read_stamp_index
+    from uav_replay.schemas.contract import DEFAULT_CONTRACT
+
+    path, _ = stepped
+    with open_source(path) as src:
+        arrays = dict(read_stamp_index(src).arrays)
+        track = np.array([(r.record.stamp_ns, r.record.exposure_time_s) for r in src.iter_decoded(["/iphone/exposure"])])
+    track = track[np.argsort(track[:, 0])]
+    assert track[:, 1].max() - track[:, 1].min() > 5e-3  # the flight's lights-out: exposure grows > 5 ms
+    for topic in ("/iphone/image/compressed", "/iphone/exposure", "/iphone/camera_info", "/truth/iphone/boxes"):
+        log, stamp = arrays[topic]
+        grown = np.interp(stamp, track[:, 0], track[:, 1]) * 1e9 - track[0, 1] * 1e9
+        arrays[topic] = (log + np.round(grown).astype(np.int64), stamp + np.round(grown / 2).astype(np.int64))
+    start = min(int(a[0].min()) for a in arrays.values())
+    end = max(int(a[0].max()) for a in arrays.values())
+    report = analyse(arrays, contract=DEFAULT_CONTRACT, params=CheckParams(), start_ns=start, end_ns=end,
+                     recording=str(path))
+    assert report.passed, [p.line() for p in report.problems if p.fails]
+    assert report.sensors["iphone"].jumps == () and len(report.sensors["iphone"].latency_steps) >= 2
