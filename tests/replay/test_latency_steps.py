@@ -139,3 +139,12 @@ def test_auto_exposure_with_mid_exposure_stamps_is_latency_not_a_clock_jump(step
                      recording=str(path))
     assert report.passed, [p.line() for p in report.problems if p.fails]
     assert report.sensors["iphone"].jumps == () and len(report.sensors["iphone"].latency_steps) >= 2
+
+
+def test_options_are_keyword_only():
+    from uav_replay.replay.clock import classify_step
+
+    log, stamp = _synth(40.0)
+    with pytest.raises(TypeError):
+        classify_step(log, stamp, 10, 0.0, 5e8)  # window_ns must be named
+    assert classify_step(log, stamp, 300, 0.0, window_ns=5e8) == "clock"  # no step moved the cadence
