@@ -37,7 +37,8 @@ from typing import Any, Iterable, Iterator, Sequence
 import numpy as np
 
 from uav_replay.errors import ReplayError
-from uav_replay.geometry import invert_T, make_T, transform_points
+from uav_replay.geometry import invert_T, make_T
+from uav_replay.pipeline.projection import DroneSizeModel, project_drone_box
 from uav_replay.pipeline.rgb_train import TrainSample
 from uav_replay.schemas.contract import (DEFAULT_CONTRACT, FRAME_IPHONE, FRAME_RIG, SENSOR_IPHONE,
                                          TRUTH_METADATA_NAME, Contract, Role)
@@ -47,61 +48,6 @@ from uav_replay.schemas.records import (CameraInfoRecord, CompressedImageRecord,
 log = logging.getLogger("uav_replay")
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp")
-
-
-@dataclass(frozen=True, slots=True)
-class DroneSizeModel:
-    """The airframe's hull, in the drone frame (``phantom``: x forward, y left, z up, origin at
-    the body centre, the VICON object origin). Defaults: a DJI Phantom 4 Pro.
-
-    The hull points are the rim of the four rotor discs (motors on the diagonals, at
-    ``top_z_m``) and the four skid ends (at ``bottom_z_m``); the label is the bounding box of
-    their projection. (A plain 8-corner box around the rotors would overstate the width by up
-    to 40 % when the drone is yawed 45 deg.)
-
-    :param diagonal_m: motor-to-motor diagonal (0.35 m).
-    :param rotor_radius_m: propeller disc radius (9.4 in props: 0.12 m).
-    :param top_z_m / bottom_z_m: rotor-disc plane and skid bottom (height 0.188 m).
-    :param gear_half_length_m / gear_half_width_m: skid ends at ``(+-length, +-width)``.
-    """
-
-    diagonal_m: float = 0.35
-    rotor_radius_m: float = 0.12
-    top_z_m: float = 0.052
-    bottom_z_m: float = -0.136
-    gear_half_length_m: float = 0.11
-    gear_half_width_m: float = 0.105
-
-    def corners_m(self) -> np.ndarray:
-        """``(68, 3)`` hull points in the drone frame, m (4 x 16 rotor-rim points + 4 skid ends)."""
-        m = self.diagonal_m / (2 * np.sqrt(2.0))
-        a = np.linspace(0, 2 * np.pi, 16, endpoint=False)
-        rim = np.stack([np.cos(a), np.sin(a)], axis=1) * self.rotor_radius_m
-        pts = [np.column_stack([rim + [sx * m, sy * m], np.full(16, self.top_z_m)])
-               for sx in (-1, 1) for sy in (-1, 1)]
-        gear = [[sx * self.gear_half_length_m, sy * self.gear_half_width_m, self.bottom_z_m]
-                for sx in (-1, 1) for sy in (-1, 1)]
-        return np.concatenate(pts + [np.asarray(gear, np.float64)])
-
-    @property
-    def height_m(self) -> float:
-        return self.top_z_m - self.bottom_z_m
-
-    @staticmethod
-    def from_truth(drone: dict[str, Any]) -> "DroneSizeModel":
-        """From the ``drone`` section of a simulated recording's truth metadata.
-
-        Uses ``diagonal_m``, ``length_m`` (overall, rotors included: sets the rotor radius),
-        ``height_m`` (keeps the rotor plane, moves the skids) and, when present,
-        ``top_z_m`` / ``bottom_z_m``; anything missing keeps the Phantom default.
-        """
-        d = DroneSizeModel()
-        diag = float(drone.get("diagonal_m", d.diagonal_m))
-        m = diag / (2 * np.sqrt(2.0))
-        radius = float(drone["length_m"]) / 2 - m if "length_m" in drone else d.rotor_radius_m
-        top = float(drone.get("top_z_m", d.top_z_m))
-        bottom = float(drone.get("bottom_z_m", top - float(drone.get("height_m", d.height_m))))
-        return DroneSizeModel(diag, max(radius, 0.0), top, bottom, d.gear_half_length_m, d.gear_half_width_m)
 
 
 @dataclass(frozen=True, slots=True)
@@ -230,31 +176,6 @@ class _PoseBuffer:
         u = (t_ns - a.stamp_ns) / (b.stamp_ns - a.stamp_ns)
         rot = Slerp([0.0, 1.0], Rotation.from_quat([a.rotation_xyzw, b.rotation_xyzw]))([u])[0]
         return make_T(rot.as_matrix(), (1 - u) * a.translation_m + u * b.translation_m)
-
-
-def project_drone_box(K: np.ndarray, d: np.ndarray, T_cam_drone: np.ndarray, size: DroneSizeModel,
-                      image_wh: tuple[int, int]) -> tuple[np.ndarray | None, float]:
-    """Project the hull; returns ``(clipped box (4,) or None, visible fraction in [0, 1])``.
-
-    :param K: ``(3, 3)`` intrinsics; :param d: distortion (plumb_bob) or empty.
-    :param T_cam_drone: ``4x4`` drone pose in the camera's optical frame.
-    """
-    import cv2
-
-    pts = transform_points(T_cam_drone, size.corners_m())
-    if np.any(pts[:, 2] <= 0.05):
-        return None, 0.0
-    dist = np.asarray(d, np.float64).reshape(-1)
-    uv, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), np.asarray(K, np.float64),
-                              dist if dist.size else None)
-    uv = uv.reshape(-1, 2)
-    box = np.array([uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()])
-    w, h = image_wh
-    clipped = np.array([max(box[0], 0), max(box[1], 0), min(box[2], w), min(box[3], h)])
-    area = (box[2] - box[0]) * (box[3] - box[1])
-    if clipped[2] <= clipped[0] or clipped[3] <= clipped[1] or area <= 0:
-        return None, 0.0
-    return clipped, float((clipped[2] - clipped[0]) * (clipped[3] - clipped[1]) / area)
 
 
 def iter_recording_labels(path: str | Path, *, params: LabelParams = LabelParams(),

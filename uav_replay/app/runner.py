@@ -10,10 +10,19 @@ Order of work for one bundle (a camera frame and its partners, :mod:`uav_replay.
 modality switch from the ISO in force -> the camera's detector (track-guided window) -> box
 tracker -> lidar scan (once per scan) -> localization (geometric or the paper's) -> 3D fusion ->
 evaluation against VICON and the truth boxes.
+
+Truth per camera (``report.json``'s ``truth``): the recording's own ``/truth/*/boxes`` when it
+has them (a simulated recording); else the drone's VICON pose projected through the recorded
+calibration (:mod:`uav_replay.pipeline.projection`, as ``train`` labels frames), which every real
+recording with VICON, CameraInfo and ``/tf_static`` allows; else no detection evaluation, and
+``evaluation_not_made`` says why in one line per evaluation. The lidar gives a box its range only
+when a cluster agrees with the camera (:func:`~uav_replay.pipeline.localize.associate_cluster`);
+``range_source`` counts how often it did.
 """
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass, replace
 from typing import Any, Iterator
@@ -25,11 +34,12 @@ from uav_replay.errors import MissingStreamError
 from uav_replay.geometry import invert_T, make_T, transform_points
 from uav_replay.pipeline.evaluate import Evaluator
 from uav_replay.pipeline.frame import CameraCalibration, FrameResult, LidarFrame
-from uav_replay.pipeline.lidar import LidarBackground, LidarParams, LidarResult, segment_scan
-from uav_replay.pipeline.localize import (DroneSize, FusionFilter, FusionMeasurement, FusionParams, LocalizeParams,
-                                          PaperCalibration, WidthCalibration, WidthCalibrationParams,
-                                          localize_geometric, localize_paper, remove_motion_blur,
+from uav_replay.pipeline.lidar import LidarBackground, LidarParams, LidarResult, scan_ranges_m, segment_scan
+from uav_replay.pipeline.localize import (AssociationParams, DroneSize, FusionFilter, FusionMeasurement, FusionParams,
+                                          LocalizeParams, PaperCalibration, WidthCalibration, WidthCalibrationParams,
+                                          associate_cluster, localize_geometric, localize_paper, remove_motion_blur,
                                           shape_ratio)
+from uav_replay.pipeline.projection import project_drone_box, truth_hulls
 from uav_replay.pipeline.modality import ModalityDecision, ModalityParams, ModalitySwitch
 from uav_replay.pipeline.thermal import (BackgroundParams, StaticHeatModel, StaticHeatParams, ThermalBackground,
                                          ThermalParams, detect_thermal, roi_around_box)
@@ -38,11 +48,15 @@ from uav_replay.replay.clock import ClockModel, TimeMode, estimate_clock
 from uav_replay.replay.prefetch import prefetch
 from uav_replay.replay.sync import iter_bundles
 from uav_replay.schemas.bundle import Bundle
-from uav_replay.schemas.contract import FRAME_FLIR, FRAME_HOKUYO, FRAME_IPHONE, Role
+from uav_replay.schemas.contract import FRAME_FLIR, FRAME_HOKUYO, FRAME_IPHONE, TRUTH_METADATA_NAME, Role
 from uav_replay.schemas.records import CompressedImageRecord, RawImageRecord, TransformRecord
 
 CAMERA_FRAMES = {"rgb": FRAME_IPHONE, "thermal": FRAME_FLIR}
 IMAGE_ROLES = {"rgb": Role.RGB_IMAGE, "thermal": Role.THERMAL_IMAGE}
+INFO_ROLES = {"rgb": Role.RGB_INFO, "thermal": Role.THERMAL_INFO}
+TRUTH_ROLES = {"rgb": Role.TRUTH_RGB_BOXES, "thermal": Role.TRUTH_THERMAL_BOXES}
+# Where a camera's truth boxes came from (report.json ``truth.<camera>.source``).
+TRUTH_BOXES, TRUTH_VICON = "truth_boxes", "vicon_projected"
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,6 +114,7 @@ class RunParams:
     lidar: LidarParams = LidarParams()
     modality: ModalityParams = ModalityParams()
     localize: LocalizeParams = LocalizeParams()
+    association: AssociationParams = AssociationParams()
     fusion: FusionParams = FusionParams()
     rgb_params: Any = None  # pipeline.rgb.RgbParams; None = RgbParams(num_threads=1) (kept lazy: torch)
 
@@ -149,6 +164,21 @@ class Runner:
         self.cameras = tuple(cams)
         self.has_vicon = contract.topic(Role.VICON_DRONE) in roles
         self.has_lidar = contract.topic(Role.LIDAR) in roles
+        self._roles = roles
+        self.has_rig_pose = contract.topic(Role.VICON_RIG) in roles
+        self.has_truth_boxes = {c: contract.topic(TRUTH_ROLES[c]) in roles for c in ("rgb", "thermal")}
+        # The hull a projected truth box bounds: the recording's own drone when it describes one.
+        meta = source.metadata(TRUTH_METADATA_NAME) if hasattr(source, "metadata") else None
+        try:
+            self.hulls = truth_hulls(json.loads(meta["json"]) if meta and "json" in meta else None)
+        except (ValueError, TypeError, KeyError):
+            self.hulls = truth_hulls(None)
+        # frames per camera by truth: from truth boxes, projected VICON, or none to evaluate against
+        self.truth_frames: dict[str, dict[str, int]] = {c: {TRUTH_BOXES: 0, TRUTH_VICON: 0, "none": 0}
+                                                        for c in ("rgb", "thermal")}
+        # localized boxes by where their range came from, and why a scan's clusters were refused
+        self.range_source: dict[str, dict[str, Any]] = {c: {"lidar": 0, "camera": 0, "lidar_refused": {}}
+                                                        for c in ("rgb", "thermal")}
         self.trackers = {"rgb": BoxTracker(params.tracker_rgb), "thermal": BoxTracker(params.tracker_thermal)}
         self.switch = ModalitySwitch(params.modality)
         self.fusion = FusionFilter(params.fusion)
@@ -169,6 +199,7 @@ class Runner:
         self.report = ReportData(summary={}, series={s: Series() for s in ("rgb", "thermal", "fused")})
         self.trajectories: dict[str, list[np.ndarray]] = {"truth": [], "rgb": [], "thermal": [], "fused": []}
         self._calib: dict[str, CameraCalibration] = {}
+        self._dist: dict[str, np.ndarray] = {}  # each camera's recorded distortion (plumb_bob), for the truth box
         self._T_rig_lidar: np.ndarray | None = None
         self._last_t: dict[str, int] = {}
         self._fusion_t: int | None = None
@@ -215,6 +246,7 @@ class Runner:
             return None
         c = CameraCalibration(np.asarray(b.camera_info.k, float), b.camera_info.width, b.camera_info.height, T_rig_cam)
         self._calib[cam] = c
+        self._dist[cam] = np.asarray(b.camera_info.d, float).reshape(-1)
         return c
 
     def calibration(self, camera: str) -> CameraCalibration | None:
@@ -335,10 +367,8 @@ class Runner:
         calib = self._calibration(b)
         if b.T_world_drone is not None:
             out.truth_m = np.asarray(b.T_world_drone.translation_m, float)
-        if b.truth is not None and b.truth.boxes:
-            tb = b.truth.boxes[0]
-            out.truth_visible = bool(tb.visible)
-            out.truth_xyxy_px = tb.xyxy if tb.visible else None
+        truth_kind = self._truth_box(b, out, calib)
+        self.truth_frames[b.camera][truth_kind or "none"] += 1
         if b.camera == "rgb" and b.iso is not None:
             self._decision = self.switch.step(b.iso)
         out.modality = self._decision
@@ -438,7 +468,7 @@ class Runner:
             elif len(boxes) and not tracker.has_track:
                 out.detection_xyxy_px = np.asarray(boxes[0], float)
                 out.detection_score = float(scores[0])
-            if out.truth_visible or out.detection_xyxy_px is not None:
+            if truth_kind is not None and (out.truth_visible or out.detection_xyxy_px is not None):
                 self.eval_detection[b.camera].add_detection(out.detection_xyxy_px, out.detection_score,
                                                             out.truth_xyxy_px, segments=out.segments)
 
@@ -484,9 +514,10 @@ class Runner:
 
     def _process_scan(self, b: Bundle, T_world_rig: np.ndarray | None) -> LidarFrame:
         scan = b.scan
-        r = np.asarray(scan.ranges_m, np.float64)
+        # error codes and limits by the scan's own message (a UTM-30LX writes 0.001 m for no echo)
+        r = scan_ranges_m(scan.ranges_m, range_min_m=scan.range_min_m, range_max_m=scan.range_max_m)
         ang = scan.angles_rad
-        if self.background is None:
+        if self.background is None or self.background.n_beams != len(r):  # a scanner of another geometry
             self.background = LidarBackground(len(r), self.params.lidar)
         res = segment_scan(r, ang, background=self.background, params=self.params.lidar)
         self.background.observe(r, res.foreground_mask)
@@ -508,27 +539,29 @@ class Runner:
         lidar_pt = None
         cluster = None
         T_world_lidar = T_world_rig @ self._T_rig_lidar if self._T_rig_lidar is not None else None
-        if out.lidar is not None and len(out.lidar.centres_world_m):
-            # The cluster closest to the camera ray through the box centre is the drone's.
-            c = np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2, 1.0])
-            ray_c = np.linalg.inv(calib.K) @ c
-            ray_w = T_world_cam[:3, :3] @ (ray_c / np.linalg.norm(ray_c))
-            o = T_world_cam[:3, 3]
-            d = out.lidar.centres_world_m - o
-            along = d @ ray_w
-            miss = np.linalg.norm(d - along[:, None] * ray_w, axis=1)
-            k = int(np.argmin(np.where(along > 0, miss, np.inf)))
-            if np.isfinite(miss[k]) and miss[k] <= p.localize.max_ray_miss_m:
-                lidar_pt = out.lidar.centres_world_m[k]
-                cluster = out.lidar.result.clusters[k]
         drone = p.drone_thermal if out.camera == "thermal" else p.drone
         width_cal = self.width_calibration.get(out.camera)
         if width_cal is not None and width_cal.width_m != drone.width_m:
             drone = replace(drone, width_m=width_cal.width_m)
+        counts = self.range_source[out.camera]
+        if out.lidar is not None and T_world_lidar is not None and len(out.lidar.centres_world_m):
+            # A cluster is the drone's only when it agrees with the camera (bearing, range, extent).
+            clusters = out.lidar.result.clusters
+            inc = float(out.bundle.scan.angle_increment_rad) if out.bundle.scan is not None else 0.0
+            a = associate_cluster(box, K=calib.K, T_world_cam=T_world_cam, T_world_lidar=T_world_lidar, drone=drone,
+                                  centres_world_m=out.lidar.centres_world_m,
+                                  lengths_m=np.array([c.length_geometric_m for c in clusters]),
+                                  beam_increment_rad=inc, params=p.association, localize=p.localize)
+            if a.index >= 0:
+                lidar_pt = out.lidar.centres_world_m[a.index]
+                cluster = clusters[a.index]
+            elif a.reason != "no cluster":
+                counts["lidar_refused"][a.reason] = counts["lidar_refused"].get(a.reason, 0) + 1
         est = localize_geometric(box, K=calib.K, T_world_cam=T_world_cam, drone=drone,
                                  lidar_point_world_m=lidar_pt, T_world_lidar=T_world_lidar, params=p.localize)
         if width_cal is not None:
             width_cal.observe(est, calib.K, oblique=p.localize.oblique)
+        counts["lidar" if est.range_source == "lidar" else "camera"] += 1
         out.estimate = est
         # The paper's method: calibrate at the first in-plane sighting, then scale by box width.
         cal = self.paper_calibration.get(out.camera)
@@ -543,6 +576,32 @@ class Runner:
             out.position_m = np.asarray(out.paper.position_world_m, float)
         else:
             out.position_m = np.asarray(est.position_world_m, float)
+
+    def _truth_box(self, b: Bundle, out: FrameResult, calib: CameraCalibration | None) -> str | None:
+        """Set this frame's truth box; returns where it came from (``TRUTH_*``), None: no truth for it.
+
+        A recording with ``/truth/<camera>/boxes`` is judged by them alone (a frame without its
+        message has no truth); one without is judged by the drone's VICON pose projected into the
+        camera (the hull :func:`~uav_replay.pipeline.projection.truth_hulls` gives), when the pose,
+        the rig pose and the camera's calibration are known at this frame.
+        """
+        if self.has_truth_boxes[b.camera]:
+            if b.truth is None:
+                return None
+            if not b.truth.boxes:  # the drone in no box: not visible
+                return TRUTH_BOXES
+            tb = b.truth.boxes[0]
+            out.truth_visible = bool(tb.visible)
+            out.truth_xyxy_px = tb.xyxy if tb.visible else None
+            return TRUTH_BOXES
+        if calib is None or b.T_world_drone is None or b.T_world_rig is None:
+            return None
+        T_cam_drone = invert_T(_pose_T(b.T_world_rig) @ calib.T_rig_cam) @ _pose_T(b.T_world_drone)
+        box, _ = project_drone_box(calib.K, self._dist.get(b.camera, np.zeros(0)), T_cam_drone,
+                                   self.hulls[b.camera], (calib.width, calib.height))
+        out.truth_visible = box is not None
+        out.truth_xyxy_px = box
+        return TRUTH_VICON
 
     def _evaluate(self, out: FrameResult, calib: CameraCalibration | None, T_world_rig: np.ndarray | None) -> None:
         t_s = (out.t_ns - (self.t0_ns or 0)) / 1e9
@@ -603,10 +662,61 @@ class Runner:
             "stages": stages,
             "sync": _stats_dict(self.sync_stats),
             "evaluation": "VICON" if self.has_vicon else "skipped: the recording has no VICON stream",
+            "truth": self.truth_summary(),
+            "evaluation_not_made": self.evaluations_not_made(),
+            "range_source": {m: {"lidar": v["lidar"], "camera": v["camera"], "lidar_refused": dict(v["lidar_refused"])}
+                             for m, v in self.range_source.items() if m in self.cameras},
             "position_mae_mm_world": {s: _axes(extra[s], "mae_mm", frame="world") for s in extra},
             "axes_note": "Table IV's X, Y, Z are the paper's camera axes: X lateral, Y vertical, Z depth "
                          "(position_mae_mm_world has VICON's world axes; position_detail has both).",
         }
+
+
+    def truth_summary(self) -> dict[str, dict[str, Any]]:
+        """Per camera: which truth its detection figures were judged against, and on how many frames."""
+        out = {}
+        for cam in self.cameras:
+            n = self.truth_frames[cam]
+            source = TRUTH_BOXES if n[TRUTH_BOXES] else TRUTH_VICON if n[TRUTH_VICON] else None
+            topic = self.source.contract.topic(TRUTH_ROLES[cam])
+            what = {TRUTH_BOXES: f"the recording's truth boxes ({topic})",
+                    TRUTH_VICON: f"the drone's VICON pose projected through the recorded calibration "
+                                 f"({type(self.hulls[cam]).__name__})", None: "none"}[source]
+            out[cam] = {"source": source, "description": what, "frames": n[source] if source else 0,
+                        "frames_without_truth": n["none"]}
+        return out
+
+    def evaluations_not_made(self) -> list[str]:
+        """One line per evaluation this run could not make, saying why (empty when all were made)."""
+        c = self.source.contract
+        lines = []
+        vicon, rig = c.topic(Role.VICON_DRONE), c.topic(Role.VICON_RIG)
+        for cam in self.cameras:
+            if self.truth_frames[cam][TRUTH_BOXES] or self.truth_frames[cam][TRUTH_VICON]:
+                continue
+            if self.has_truth_boxes[cam]:
+                why = f"no frame had a message on {c.topic(TRUTH_ROLES[cam])} at its stamp"
+            elif not self.has_vicon:
+                why = f"the recording has no truth boxes ({c.topic(TRUTH_ROLES[cam])}) and no VICON drone pose ({vicon})"
+            elif not self.has_rig_pose:
+                why = f"the recording has no truth boxes and no VICON rig pose ({rig}) to place the camera"
+            elif cam not in self._calib:
+                why = (f"the recording has no truth boxes and no calibration for the {cam} camera (expected "
+                       f"CameraInfo on {c.topic(INFO_ROLES[cam])} and rig -> {CAMERA_FRAMES[cam]} in "
+                       f"{c.topic(Role.TF_STATIC)}, found {'no CameraInfo' if c.topic(INFO_ROLES[cam]) not in self._roles else 'neither together'})")
+            else:
+                why = "no frame had a VICON pose at its time (no overlap, or gaps)"
+            lines.append(f"{cam} detection not evaluated: {why}")
+        for cam in self.cameras:
+            if not self.has_vicon:
+                lines.append(f"{cam} position not evaluated: the recording has no VICON drone pose ({vicon})")
+            elif cam not in self._calib or not self.has_rig_pose:
+                lines.append(f"{cam} position not estimated: "
+                             + ("no VICON rig pose (" + rig + ") places the camera" if not self.has_rig_pose
+                                else f"no calibration for the {cam} camera (CameraInfo on "
+                                     f"{c.topic(INFO_ROLES[cam])} and rig -> {CAMERA_FRAMES[cam]} in "
+                                     f"{c.topic(Role.TF_STATIC)})"))
+        return lines
 
 
 def _shrink(image: np.ndarray, reduce: int) -> np.ndarray:

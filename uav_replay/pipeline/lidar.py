@@ -14,7 +14,8 @@ the object's length
 * ``"paper"``: ``L = 2 D tan(N_p / 4 deg)`` as printed, which uses the whole angular width
   ``N_p * 0.25 deg`` as the half-angle and is about twice too large.
 
-Ranges: NaN = invalid return, +inf = nothing within range (neither is ever foreground). The
+Ranges: NaN = invalid return, +inf = nothing within range (neither is ever foreground); a raw
+scan's error codes become those by the limits its message states (:func:`scan_ranges_m`). The
 lidar frame is x forward, y left, z up; beam ``i`` points at ``angles_rad[i]`` from +x towards +y.
 """
 
@@ -169,6 +170,25 @@ class LidarResult:
     valid_mask: np.ndarray = field(repr=False)
     n_dropped_small: int
     background_ready: bool
+
+
+def scan_ranges_m(ranges_m: np.ndarray, *, range_min_m: float, range_max_m: float) -> np.ndarray:
+    """A scan's ranges as the stages read them, by the geometry its own message states.
+
+    Below the message's ``range_min`` a value is an error code, not a distance (Hokuyo's driver
+    writes 0.001 m for a beam without a valid echo, others 0): NaN. Above ``range_max``: +inf
+    (nothing within range). A ``range_max`` not above ``range_min`` (unset, as Foxglove's
+    LaserScan has none) bounds nothing.
+
+    :param ranges_m: ``(B,)`` raw ranges, m. :returns: ``(B,) float64``.
+    """
+    r = np.array(ranges_m, np.float64).reshape(-1)
+    lo = float(range_min_m) if np.isfinite(range_min_m) else 0.0
+    with np.errstate(invalid="ignore"):
+        r[r < lo] = np.nan
+        if np.isfinite(range_max_m) and range_max_m > lo:
+            r[r > range_max_m] = np.inf
+    return r
 
 
 def segment_scan(ranges_m: np.ndarray, angles_rad: np.ndarray, *, background: LidarBackground,

@@ -168,11 +168,7 @@ def localize_geometric(box_xyxy_px: np.ndarray, *, K: np.ndarray, T_world_cam: n
         else:
             lidar_point_world_m = None
     if lidar_point_world_m is None:
-        fx, fy = float(K[0][0]), float(K[1][1])
-        kx, ky = _obliquity(ray) if params.oblique else (1.0, 1.0)
-        zw, zh = fx * drone.width_m * kx / size[0], fy * drone.height_m * ky / size[1]
-        z = {"width": zw, "height": zh, "mean": (zw + zh) / 2}[params.size_from]
-        p_cam = ray * z  # ray has z = 1
+        p_cam = ray * _size_depth_m(ray, size, K, drone, params)  # ray has z = 1
         src = "size"
     T = np.asarray(T_world_cam, np.float64)
     p_world = transform_points(T, p_cam)[0]
@@ -180,6 +176,120 @@ def localize_geometric(box_xyxy_px: np.ndarray, *, K: np.ndarray, T_world_cam: n
         p_world = p_world - np.array([0.0, 0.0, drone.centre_up_m])
         p_cam = transform_points(invert_T(T), p_world)[0]
     return GeometricEstimate(p_world, p_cam, float(p_cam[2]), src, ray_unit, c, size, miss)
+
+
+@dataclass(frozen=True, slots=True)
+class AssociationParams:
+    """When a lidar cluster is the drone's (:func:`associate_cluster`); one-sigma uncertainties.
+
+    :param k_sigma: agreement means within this many standard deviations.
+    :param size_range_rel_std: relative error of the range from box size beyond the box's own
+        px error: the drone's apparent width changes with its heading (a Phantom's is 0.49 m
+        side-on, 0.59 m corner-on: +-9 % around the mean) and with its tilt.
+    :param box_px_std: error of each box edge (px).
+    :param lidar_range_std_m: lidar range noise (m): UST-10LX +-40 mm, UTM-30LX +-30 mm (<10 m).
+    :param solid_extent_m: the longest chord the drone's solid parts can show in the scan plane
+        (m): motor to motor 0.35 m plus the two motors (rotor discs are transparent to a lidar).
+        A cluster may also be as long as the box is wide at the cluster's range.
+    :param plane_margin_m: how far beyond its half height the drone may sit from the scan plane
+        and still be hit (beam divergence, mount tilt), m.
+    """
+
+    k_sigma: float = 3.0
+    size_range_rel_std: float = 0.10
+    box_px_std: float = 2.0
+    lidar_range_std_m: float = 0.04
+    solid_extent_m: float = 0.42
+    plane_margin_m: float = 0.03
+
+
+# Why a scan gave no range (stable strings, counted in report.json): the camera's range puts the
+# drone out of the scan plane; or the best cluster is off the camera's ray, at another range, or
+# longer than the drone.
+REFUSED_PLANE, REFUSED_BEARING, REFUSED_RANGE, REFUSED_EXTENT = "plane", "bearing", "range", "extent"
+
+
+@dataclass(frozen=True, slots=True)
+class Association:
+    """:param index: the drone's cluster (index into the scan's clusters), -1 for none.
+    :param reason: "" when one was found, else why not: ``"no cluster"`` or a ``REFUSED_*``.
+    :param size_range_m: / :param size_range_std_m: the range along the ray from the box size, and its sigma.
+    """
+
+    index: int
+    reason: str
+    size_range_m: float
+    size_range_std_m: float
+
+
+def associate_cluster(box_xyxy_px: np.ndarray, *, K: np.ndarray, T_world_cam: np.ndarray, T_world_lidar: np.ndarray,
+                      drone: DroneSize, centres_world_m: np.ndarray, lengths_m: np.ndarray,
+                      beam_increment_rad: float, params: AssociationParams = AssociationParams(),
+                      localize: LocalizeParams = LocalizeParams()) -> Association:
+    """The lidar cluster that is the drone in a camera's box, or none (the range then comes from the box size).
+
+    A cluster is the drone's only when everything the camera says agrees with it within the
+    uncertainties (``k_sigma``): the range from the box size puts the drone in the scan plane
+    somewhere within its own error (*plane*); the cluster is on the camera's ray, no further from
+    it than the drone's half diagonal plus the box centre's error at that range (*bearing*); its
+    range along the ray (after ``localize.lidar_surface_offset_m``) matches the range from size
+    (*range*); and it is no longer than the drone can show (*extent*). The nearest-to-the-ray
+    rule alone took walls and people of a real scan as the drone (issue #18: depth error
+    165 -> 1219 mm). Of the clusters that agree, the one closest in range wins.
+
+    :param box_xyxy_px: ``(4,)`` the camera's box. :param K: ``(3, 3)``. :param T_world_cam: /
+        :param T_world_lidar: ``(4, 4)`` poses. :param drone: its size in this camera (the range from size).
+    :param centres_world_m: ``(C, 3)`` cluster centres (world, m); :param lengths_m: ``(C,)`` their length L (m).
+    :param beam_increment_rad: the scan's angular step (the cluster's ends are uncertain by a beam).
+    """
+    c, size = _box_centre_size(box_xyxy_px)
+    ray = np.linalg.inv(np.asarray(K, np.float64)) @ np.array([c[0], c[1], 1.0])
+    norm = float(np.linalg.norm(ray))
+    s_size = _size_depth_m(ray, size, K, drone, localize) * norm
+    rel = float(np.hypot(params.size_range_rel_std, np.sqrt(2.0) * params.box_px_std / size[0]))
+    sd = s_size * rel
+    k = params.k_sigma
+    T_wc = np.asarray(T_world_cam, np.float64)
+    o, d = T_wc[:3, 3], T_wc[:3, :3] @ (ray / norm)
+    T_lw = invert_T(np.asarray(T_world_lidar, np.float64))
+    h_o, h_d = float(T_lw[2, :3] @ o + T_lw[2, 3]), float(T_lw[2, :3] @ d)
+    h = [h_o + (s_size + sgn * k * sd) * h_d for sgn in (-1, 1)]
+    h_min = 0.0 if h[0] * h[1] <= 0 else min(abs(h[0]), abs(h[1]))
+    if h_min > drone.height_m / 2 + params.plane_margin_m:
+        return Association(-1, REFUSED_PLANE, s_size, sd)
+    P = np.asarray(centres_world_m, np.float64).reshape(-1, 3)
+    if not len(P):
+        return Association(-1, "no cluster", s_size, sd)
+    if localize.lidar_surface_offset_m:
+        v = P - np.asarray(T_world_lidar, np.float64)[:3, 3]
+        P = P + localize.lidar_surface_offset_m * v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-9)
+    t = (P - o) @ d
+    miss = np.linalg.norm(P - o - t[:, None] * d, axis=1)
+    fx = float(K[0][0])
+    half_diag = float(np.hypot(drone.width_m, drone.height_m)) / 2
+    bearing_ok = (t > 0) & (miss <= np.minimum(half_diag + k * np.abs(t) * params.box_px_std / fx,
+                                               localize.max_ray_miss_m))
+    range_z = np.abs(t - s_size) / np.hypot(sd, params.lidar_range_std_m)
+    range_ok = range_z <= k
+    L = np.asarray(lengths_m, np.float64).reshape(-1)
+    width_at_t = size[0] * np.abs(t) / (fx * norm)
+    sigma_L = np.sqrt(2.0) * np.abs(t) * abs(beam_increment_rad) + params.lidar_range_std_m
+    extent_ok = L <= np.maximum(params.solid_extent_m, width_at_t) + k * sigma_L
+    ok = bearing_ok & range_ok & extent_ok
+    if np.any(ok):
+        return Association(int(np.argmin(np.where(ok, range_z, np.inf))), "", s_size, sd)
+    j = int(np.argmin(np.where(t > 0, miss, np.inf))) if np.any(t > 0) else 0
+    reason = REFUSED_BEARING if not bearing_ok[j] else REFUSED_RANGE if not range_ok[j] else REFUSED_EXTENT
+    return Association(-1, reason, s_size, sd)
+
+
+def _size_depth_m(ray: np.ndarray, size_px: np.ndarray, K: np.ndarray, drone: DroneSize,
+                  params: LocalizeParams) -> float:
+    """Optical depth (m) from the box size: ``z = f * W * k / w`` (``ray``: ``(3,)`` with z = 1)."""
+    fx, fy = float(K[0][0]), float(K[1][1])
+    kx, ky = _obliquity(ray) if params.oblique else (1.0, 1.0)
+    zw, zh = fx * drone.width_m * kx / size_px[0], fy * drone.height_m * ky / size_px[1]
+    return {"width": zw, "height": zh, "mean": (zw + zh) / 2}[params.size_from]
 
 
 def _obliquity(ray: np.ndarray) -> tuple[float, float]:
