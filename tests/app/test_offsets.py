@@ -133,3 +133,34 @@ def test_lidar_gives_no_offset_from_a_flight_that_barely_reaches_its_plane(offse
         r = motion_offsets(src, sensors=("lidar",))["lidar"]
     assert not r.ok and r.samples < 10 and "at least 50 scans with the drone in the lidar plane" in r.reason
     assert r.precision_ns == float("inf")
+
+
+def test_an_estimate_from_a_track_off_the_drone_is_refused(offset_recording):
+    """The same motion 150 px beside the drone (a reflection): the bias fit alone would time it
+    perfectly; it does not follow the projected truth, so it is no estimate. A lamp: none either."""
+    from uav_replay.app.offsets import follow_fraction, offsets_from_tracks
+
+    with open_source(offset_recording) as src:
+        tracks = collect_tracks(src, sensors=("thermal",), truth_boxes=True)
+    good = offsets_from_tracks(tracks, sensors=("thermal",))["thermal"]
+    assert good.ok and good.follow_fraction > 0.9
+    t, m = tracks.meas_t_ns["thermal"], np.asarray(tracks.meas["thermal"])
+    assert follow_fraction(tracks, "thermal", t, m, offset_ns=good.offset_ns) == good.follow_fraction
+    ghost = replace(tracks, meas={"thermal": list(m + [150.0, 0.0])})
+    r = offsets_from_tracks(ghost, sensors=("thermal",))["thermal"]
+    assert not r.ok and r.offset_ns == 0 and r.follow_fraction < 0.1
+    assert "not on the drone" in r.reason and "no estimate" in r.reason
+    rng = np.random.default_rng(0)
+    lamp = replace(tracks, meas={"thermal": list(np.array([600.0, 40.0]) + rng.normal(0, 1.0, m.shape))})
+    r = offsets_from_tracks(lamp, sensors=("thermal",))["thermal"]
+    assert not r.ok and r.offset_ns == 0 and "no estimate" in r.reason
+
+
+def test_an_optimum_at_the_search_bound_gives_no_offset(offset_recording):
+    """A search range that excludes the true 30 ms: the optimum sits on its edge, and there is no estimate."""
+    from uav_replay.pipeline.motion import MotionParams
+
+    with open_source(offset_recording) as src:
+        r = motion_offsets(src, sensors=("thermal",), truth_boxes=True,
+                           params=MotionParams(min_lag_ms=-20.0, max_lag_ms=10.0))["thermal"]
+    assert r.at_bound and not r.ok and r.offset_ns == 0 and "search bound (+10 ms)" in r.reason

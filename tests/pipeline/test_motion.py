@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from uav_replay.geometry import make_T
-from uav_replay.pipeline.motion import (MotionParams, estimate_motion_offset, project_box_centres_px,
-                                        project_points_px)
+from uav_replay.pipeline.motion import (MotionParams, estimate_motion_offset, fraction_inside, project_box_centres_px,
+                                        project_points_px, refuse_unfollowed)
 
 
 def _ref(t_s: np.ndarray) -> np.ndarray:
@@ -49,13 +49,37 @@ def test_precision_reflects_noise():
     assert np.std(errs) == pytest.approx(hi.precision_ns / 1e6, rel=0.6)
 
 
-def test_offset_outside_the_range_is_flagged_at_bound():
+def test_an_optimum_at_the_search_bound_is_no_estimate():
     r = estimate_motion_offset(*_case(150.0, np.random.default_rng(4)),
                                params=MotionParams(min_lag_ms=-50, max_lag_ms=50))
-    assert r.at_bound and r.offset_ns == 50_000_000  # clipped to the range, and flagged
+    assert r.at_bound and not r.ok and r.offset_ns == 0 and r.precision_ns == float("inf")
+    assert "search bound (+50 ms)" in r.reason and "no estimate" in r.reason
+    low = estimate_motion_offset(*_case(-150.0, np.random.default_rng(4)),
+                                 params=MotionParams(min_lag_ms=-50, max_lag_ms=50))
+    assert not low.ok and "(-50 ms)" in low.reason
     inside = estimate_motion_offset(*_case(30.0, np.random.default_rng(4)),
                                     params=MotionParams(min_lag_ms=-50, max_lag_ms=50))
-    assert not inside.at_bound
+    assert inside.ok and not inside.at_bound
+
+
+def test_fraction_inside_counts_points_in_their_boxes():
+    boxes = np.array([[0, 0, 10, 10], [0, 0, 10, 10], [np.nan] * 4, [50, 50, 51, 51]], float)
+    pts = np.array([[5, 5], [11, 5], [5, 5], [53, 50]], float)
+    # inside; outside; drone not in view; a 1 px box grown to +-4 px half size
+    assert fraction_inside(pts, boxes) == pytest.approx(0.5)
+    assert fraction_inside(np.zeros((0, 2)), np.zeros((0, 4))) == 0.0
+    with pytest.raises(ValueError, match="one box per point"):
+        fraction_inside(pts, boxes[:2])
+
+
+def test_a_track_that_does_not_follow_the_truth_is_refused():
+    r = estimate_motion_offset(*_case(10.0, np.random.default_rng(4)))
+    assert r.ok
+    kept = refuse_unfollowed(r, 0.9)
+    assert kept.ok and kept.offset_ns == r.offset_ns and kept.follow_fraction == 0.9
+    refused = refuse_unfollowed(r, 0.1)
+    assert not refused.ok and refused.offset_ns == 0 and "10 % of its samples" in refused.reason
+    assert refuse_unfollowed(r, 0.1, params=MotionParams(min_follow_fraction=0.0)).ok
 
 
 def test_too_few_samples_or_no_motion_gives_no_estimate():

@@ -15,11 +15,19 @@ each camera with the recorded CameraInfo, ``/tf_static`` and the VICON rig pose,
 the lidar frame. :func:`uav_replay.pipeline.motion.estimate_motion_offset` then finds each lag.
 With ``truth_boxes=True`` the cameras' truth-box centres stand in for detections (tests, and a
 check of the method itself).
+
+An estimate is given only when it is one (:mod:`uav_replay.pipeline.motion`): not on the search
+bound, and, for a camera, from a track that follows the drone - at least
+``MotionParams.min_follow_fraction`` of its box centres inside the drone's VICON box projected
+into the camera at the fitted lag (:func:`uav_replay.pipeline.projection.project_drone_box`, the
+hull the run evaluates against). The lidar's track is the cluster nearest the truth within
+``lidar_gate_m`` already, so it follows the truth by construction.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping
 
@@ -27,11 +35,13 @@ import numpy as np
 
 from uav_replay.geometry import invert_T, make_T, transform_points
 from uav_replay.pipeline.lidar import LidarBackground, LidarParams, segment_scan
-from uav_replay.pipeline.motion import MotionOffset, MotionParams, estimate_motion_offset, project_box_centres_px
+from uav_replay.pipeline.motion import (MotionOffset, MotionParams, estimate_motion_offset, fraction_inside,
+                                        project_box_centres_px, refuse_unfollowed)
+from uav_replay.pipeline.projection import project_drone_box, truth_hulls
 from uav_replay.pipeline.thermal import StaticHeatModel, StaticHeatParams, ThermalParams, detect_thermal, roi_around_box
 from uav_replay.pipeline.track import BoxTracker, TrackerInput, TrackerParams
 from uav_replay.replay.clock import ClockOverride
-from uav_replay.schemas.contract import FRAME_FLIR, FRAME_HOKUYO, FRAME_IPHONE, Role
+from uav_replay.schemas.contract import FRAME_FLIR, FRAME_HOKUYO, FRAME_IPHONE, TRUTH_METADATA_NAME, Role
 from uav_replay.schemas.records import CompressedImageRecord, RawImageRecord
 
 SENSORS = ("rgb", "thermal", "lidar")
@@ -91,6 +101,9 @@ class Tracks:
     T_world_rig: np.ndarray | None = None
     T_rig: dict[str, np.ndarray] = field(default_factory=dict)  # camera / "lidar" -> T_rig_sensor
     K: dict[str, np.ndarray] = field(default_factory=dict)
+    dist: dict[str, np.ndarray] = field(default_factory=dict)  # camera -> recorded distortion (plumb_bob)
+    size_px: dict[str, tuple[int, int]] = field(default_factory=dict)  # camera -> (width, height)
+    truth: dict[str, Any] | None = None  # a simulated recording's truth metadata (the drone it flew)
 
     def add(self, sensor: str, t_ns: int, value: np.ndarray) -> None:
         self.meas_t_ns.setdefault(sensor, []).append(int(t_ns))
@@ -123,6 +136,11 @@ def collect_tracks(source, *, sensors: Iterable[str] = ("thermal", "lidar"), tru
     if "lidar" in sensors:
         topics[c.topic(Role.LIDAR)] = "scan"
     out = Tracks()
+    meta = source.metadata(TRUTH_METADATA_NAME) if hasattr(source, "metadata") else None
+    try:
+        out.truth = json.loads(meta["json"]) if meta and "json" in meta else None
+    except ValueError:
+        out.truth = None
     trackers = {cam: BoxTracker(params.tracker) for cam in cams}
     last_t: dict[str, int] = {}
     static: StaticHeatModel | None = None
@@ -156,6 +174,8 @@ def collect_tracks(source, *, sensors: Iterable[str] = ("thermal", "lidar"), tru
             what, cam = kind
             if what == "info":
                 out.K.setdefault(cam, np.asarray(rec.k, np.float64).reshape(3, 3))
+                out.dist.setdefault(cam, np.asarray(rec.d, np.float64).reshape(-1))
+                out.size_px.setdefault(cam, (int(rec.width), int(rec.height)))
             elif what == "truth":
                 vis = [b for b in rec.boxes if b.visible]
                 if vis:
@@ -267,6 +287,13 @@ def motion_offsets(source, *, sensors: Iterable[str] = ("thermal", "lidar"), tru
         recording cannot serve (no stream, no calibration, no detector) is absent or not ``ok``.
     """
     tracks = collect_tracks(source, sensors=sensors, truth_boxes=truth_boxes, detector=detector, params=collect)
+    return offsets_from_tracks(tracks, sensors=sensors, collect=collect, params=params)
+
+
+def offsets_from_tracks(tracks: Tracks, *, sensors: Iterable[str] = ("thermal", "lidar"),
+                        collect: CollectParams = CollectParams(),
+                        params: MotionParams = MotionParams()) -> dict[str, MotionOffset]:
+    """:func:`motion_offsets`'s matching half, on tracks :func:`collect_tracks` collected."""
     refs = reference_tracks(tracks, half_extents_m=collect.drone_half_extents_m,
                             boxes={"rgb": (collect.rgb_half_extents_m, collect.rgb_box_centre_m)},
                             shapes={"rgb": collect.rgb_shape})
@@ -290,6 +317,9 @@ def motion_offsets(source, *, sensors: Iterable[str] = ("thermal", "lidar"), tru
             mv = np.asarray(tracks.meas.get(sensor, []), np.float64).reshape(-1, 2)
             sensor_params = params
         res = estimate_motion_offset(mt, mv, ref[0], ref[1], params=sensor_params)
+        if sensor != "lidar" and res.ok:
+            res = refuse_unfollowed(res, follow_fraction(tracks, sensor, mt, mv, offset_ns=res.offset_ns),
+                                    params=sensor_params)
         if sensor == "lidar" and not res.ok and len(mt) < sensor_params.min_samples:
             res = dataclasses.replace(res, reason=(
                 f"expected at least {sensor_params.min_samples} scans with the drone in the lidar plane, found "
@@ -298,12 +328,41 @@ def motion_offsets(source, *, sensors: Iterable[str] = ("thermal", "lidar"), tru
     return out
 
 
+def follow_fraction(tracks: Tracks, camera: str, meas_t_ns: np.ndarray, meas_px: np.ndarray, *,
+                    offset_ns: int) -> float:
+    """Fraction of a camera's measured box centres inside the drone's VICON box projected into
+    that camera at ``stamp - offset_ns`` (nearest VICON sample; outside the truth's span, or the
+    drone out of view, counts as outside). 0 when the camera cannot be projected into."""
+    if camera not in tracks.K or camera not in tracks.T_rig or tracks.T_world_rig is None or not tracks.truth_t_ns:
+        return 0.0
+    t = np.asarray(tracks.truth_t_ns, np.int64)
+    order = np.argsort(t, kind="stable")
+    t, Ts = t[order], np.asarray(tracks.truth_T, np.float64)[order]
+    T_cam_world = invert_T(tracks.T_world_rig @ tracks.T_rig[camera])
+    hull = truth_hulls(tracks.truth)[camera]
+    w, h = tracks.size_px.get(camera, (0, 0))
+    want = np.asarray(meas_t_ns, np.int64) - int(offset_ns)
+    if len(t) > 1:  # the nearest VICON sample (100 Hz: within 5 ms)
+        j = np.clip(np.searchsorted(t, want), 1, len(t) - 1)
+        j = j - ((want - t[j - 1]) < (t[j] - want))
+    else:
+        j = np.zeros(len(want), np.int64)
+    boxes = np.full((len(want), 4), np.nan)
+    for i, (k, tw) in enumerate(zip(j, want)):
+        if t[0] <= tw <= t[-1]:
+            box, _ = project_drone_box(tracks.K[camera], tracks.dist.get(camera, np.zeros(0)), T_cam_world @ Ts[k],
+                                       hull, (w, h))
+            if box is not None:
+                boxes[i] = box
+    return fraction_inside(np.asarray(meas_px, np.float64).reshape(-1, 2), boxes)
+
+
 def clock_overrides_from_motion(offsets: Mapping[str, MotionOffset], base: Mapping[str, ClockOverride] | None = None,
                                 *, max_precision_ms: float = 5.0) -> dict[str, ClockOverride]:
     """Clock overrides that pin each sensor's offset to its motion estimate (for ``estimate_clock``).
 
-    A configured offset (``base``) wins; an estimate is used only when ``ok``, not on the search
-    bound and at least as precise as ``max_precision_ms``. Drift and latency floor are kept.
+    A configured offset (``base``) wins; an estimate is used only when ``ok`` (never on the search
+    bound, nor from a track off the drone) and at least as precise as ``max_precision_ms``. Drift and latency floor are kept.
 
     :param offsets: :func:`motion_offsets`'s result (keys ``rgb`` / ``thermal`` / ``lidar``).
     :returns: contract sensor name (``iphone`` / ``flir`` / ``hokuyo``) -> override.

@@ -123,7 +123,8 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
             overrides = clock_overrides_from_motion(offsets, config.clock_overrides)
             clock = estimate_clock(src, mode=config.mode, contract=config.contract, overrides=overrides,
                                    params=config.clock_params)
-            motion_report = {k: {"ok": m.ok, "offset_ms": m.offset_ns / 1e6, "precision_ms": m.precision_ns / 1e6,
+            motion_report = {k: {"ok": m.ok, "offset_ms": m.offset_ns / 1e6 if m.ok else None,
+                                 "precision_ms": m.precision_ns / 1e6 if m.ok else None, "reason": m.reason,
                                  "applied": k in ("rgb", "thermal", "lidar") and m.ok and not m.at_bound
                                  and m.precision_ns <= 5e6} for k, m in offsets.items()}
         runner = Runner(src, params=params, detector=detector, clock=clock)

@@ -12,12 +12,18 @@ median bias), then refined by Gauss-Newton on the inliers. Precision: the Gauss-
 error ``s / sqrt(sum |dr/dt|^2)`` with ``s`` the inlier residual scatter - it is small when the
 drone moves fast across the view and large when it hovers (no motion, no information).
 
+Two results are no estimate and are refused (``ok`` False, a ``reason``, no offset): an optimum
+on the edge of the searched range (the cost still falls outside it: the true lag may be anywhere
+beyond, or the track is not the drone's at all), and a track that does not follow the truth
+(:func:`fraction_inside`: too few of its points inside the drone's projected VICON box at the
+fitted lag; issue #18's RGB track, on a lamp for the whole flight, gave "-200.00 +- 34.88 ms").
+
 Pure numpy: no file I/O. Time in integer ns at the interface, seconds inside the maths.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -36,6 +42,7 @@ class MotionParams:
     :param iterations: Gauss-Newton refinements.
     :param block_gap_s: / :param block_s: the jackknife's blocks of consecutive samples: a new
         block after a gap over ``block_gap_s`` or once a block spans ``block_s``, s.
+    :param min_follow_fraction: see :func:`refuse_unfollowed` (0 = never refused).
     """
 
     min_lag_ms: float = -200.0
@@ -47,6 +54,10 @@ class MotionParams:
     iterations: int = 5
     block_gap_s: float = 0.25
     block_s: float = 0.5
+    # A camera track is the drone's when at least this fraction of its box centres lie inside the
+    # drone's projected VICON box at the fitted lag; a correct detection's centre always does, so
+    # half leaves room for a track that lost the drone for a while and found it again.
+    min_follow_fraction: float = 0.5
 
     def __post_init__(self) -> None:
         if not self.max_lag_ms > self.min_lag_ms or not self.step_ms > 0 or self.min_samples < 3:
@@ -64,8 +75,11 @@ class MotionOffset:
     :param residual_rms: inlier residual RMS after bias and offset (measurement units).
     :param bias: ``(D,)`` mean bias ``measurement - truth`` over the fit (measurement units).
     :param lags_ns: / :param cost: the coarse search: candidate offsets and their robust cost.
-    :param at_bound: the optimum is on the edge of the searched range (the true offset may be outside).
+    :param at_bound: the optimum is on the edge of the searched range (the true offset may be
+        outside): then ``ok`` is False and there is no offset.
     :param reason: why there is no estimate (``ok`` False), else "".
+    :param follow_fraction: fraction of the track inside the drone's projected truth box at the
+        fitted lag (NaN: not tested, e.g. the lidar, whose track is gated by the truth already).
     """
 
     ok: bool
@@ -79,6 +93,7 @@ class MotionOffset:
     cost: np.ndarray = field(repr=False)
     at_bound: bool = False
     reason: str = ""
+    follow_fraction: float = float("nan")
 
 
 def _interp(t_s: np.ndarray, ref_t_s: np.ndarray, ref: np.ndarray) -> np.ndarray:
@@ -198,10 +213,44 @@ def estimate_motion_offset(meas_t_ns: np.ndarray, meas: np.ndarray, ref_t_ns: np
         if len(loo) >= 3:
             jk = float(np.sqrt((len(loo) - 1) / len(loo) * np.sum((loo - loo.mean()) ** 2)))
             precision_s = max(precision_s, jk)
-    at_bound = k0 in (0, len(lags_s) - 1)
+    if k0 in (0, len(lags_s) - 1):
+        bound_ms = (p.min_lag_ms if k0 == 0 else p.max_lag_ms)
+        return MotionOffset(False, 0, float("inf"), n, int(inl.sum()), float("nan"), np.full(dim, np.nan),
+                            np.round(lags_s * 1e9).astype(np.int64), cost, True,
+                            f"the best lag is the search bound ({bound_ms:+.0f} ms): the true one may lie beyond "
+                            f"it, or the track is not the drone's; no estimate")
     return MotionOffset(True, int(round(o * 1e9)), precision_s * 1e9, n, int(inl.sum()),
                         float(np.sqrt(np.mean(np.sum(e * e, axis=1)))), bias, np.round(lags_s * 1e9).astype(np.int64),
-                        cost, at_bound, "")
+                        cost, False, "")
+
+
+def fraction_inside(points_px: np.ndarray, boxes_xyxy_px: np.ndarray, *, min_half_px: float = 4.0) -> float:
+    """Fraction of ``points_px`` ``(N, 2)`` inside their box ``(N, 4)`` ``[x1, y1, x2, y2]`` px (a NaN
+    box, the drone not in view, counts as outside); boxes are grown to at least ``min_half_px``
+    half size. 0 for no points."""
+    pts = np.asarray(points_px, np.float64).reshape(-1, 2)
+    b = np.asarray(boxes_xyxy_px, np.float64).reshape(-1, 4)
+    if len(pts) != len(b):
+        raise ValueError(f"expected one box per point, found {len(b)} boxes for {len(pts)} points")
+    if not len(pts):
+        return 0.0
+    c, half = (b[:, :2] + b[:, 2:]) / 2, np.maximum((b[:, 2:] - b[:, :2]) / 2, min_half_px)
+    with np.errstate(invalid="ignore"):
+        inside = np.all(np.abs(pts - c) <= half, axis=1)
+    return float(np.count_nonzero(inside)) / len(pts)
+
+
+def refuse_unfollowed(result: MotionOffset, follow_fraction: float, *,
+                      params: MotionParams = MotionParams()) -> MotionOffset:
+    """``result`` with its :func:`fraction_inside` recorded; refused (no estimate) when that is
+    below ``params.min_follow_fraction``: the track is not the drone's."""
+    out = replace(result, follow_fraction=float(follow_fraction))
+    if not follow_fraction < params.min_follow_fraction:
+        return out
+    why = (f"the track follows the drone's projected VICON box in {100 * follow_fraction:.0f} % of its samples "
+           f"(expected >= {100 * params.min_follow_fraction:.0f} %): it is not on the drone; no estimate")
+    reason = f"{result.reason}; {why}" if result.reason else why
+    return replace(out, ok=False, offset_ns=0, precision_ns=float("inf"), reason=reason)
 
 
 def _blocks(t_s: np.ndarray, *, gap_s: float, max_s: float) -> np.ndarray:
