@@ -74,3 +74,15 @@ def test_shape_errors():
         bg.observe(np.zeros(10))
     with pytest.raises(ValueError):
         LidarParams(length_formula="other")
+
+
+def test_scan_ranges_follow_the_messages_own_limits():
+    from uav_replay.pipeline.lidar import scan_ranges_m
+
+    raw = np.array([0.001, 0.0, 0.02, 0.5, 59.0, 61.0, np.nan, np.inf], np.float32)
+    r = scan_ranges_m(raw, range_min_m=0.023, range_max_m=60.0)  # a UTM-30LX's driver: 0.001 m = no echo
+    assert np.isnan(r[:3]).all() and np.isnan(r[6])
+    assert r[3] == pytest.approx(0.5) and r[4] == pytest.approx(59.0) and r[5] == np.inf and r[7] == np.inf
+    unset = scan_ranges_m(raw, range_min_m=0.0, range_max_m=0.0)  # no limits stated: only negatives go
+    assert unset[5] == pytest.approx(61.0) and unset[0] == pytest.approx(0.001)
+    assert raw[0] == np.float32(0.001)  # the message's array is left as it was

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from uav_replay.geometry import R_BODY_OPTICAL, intrinsics_from_fov, make_T, project, transform_points, invert_T
-from uav_replay.pipeline.localize import (DroneSize, FusionFilter, FusionMeasurement, LocalizeParams,
-                                          PaperCalibration, WidthCalibration, WidthCalibrationParams,
-                                          finite_difference_velocity, localize_geometric,
+from uav_replay.pipeline.localize import (AssociationParams, DroneSize, FusionFilter, FusionMeasurement,
+                                          LocalizeParams, PaperCalibration, WidthCalibration, WidthCalibrationParams,
+                                          associate_cluster, finite_difference_velocity, localize_geometric,
                                           localize_paper, remove_motion_blur, shape_ratio)
 
 K = intrinsics_from_fov(640, 512, np.deg2rad(45.0))
@@ -162,3 +162,48 @@ def test_finite_difference_velocity():
         finite_difference_velocity([0, 0, 0], 5, [1, 1, 1], 5)
     with pytest.raises(ValueError):
         DroneSize(0.0, 0.1)
+
+
+# The lidar 0.2 m below the camera, its plane level (lidar frame = world axes, origin at z 1.0).
+T_WORLD_LIDAR = make_T(np.eye(3), [0.0, 0.0, 1.0])
+
+
+def _associate(box, centres, lengths, **kw):
+    return associate_cluster(box, K=K, T_world_cam=T_WORLD_CAM, T_world_lidar=T_WORLD_LIDAR, drone=DRONE,
+                             centres_world_m=np.asarray(centres, float).reshape(-1, 3),
+                             lengths_m=np.asarray(lengths, float), beam_increment_rad=np.deg2rad(0.25),
+                             localize=LocalizeParams(lidar_surface_offset_m=0.0), **kw)
+
+
+def test_a_cluster_is_the_drones_only_when_it_agrees_with_the_camera():
+    p = np.array([5.0, 0.3, 1.0])  # in the lidar plane
+    box = _box_of(p)
+    a = _associate(box, [p], [0.25])
+    assert a.index == 0 and a.reason == "" and a.size_range_m == pytest.approx(np.linalg.norm(p - [0, 0, 1.2]), rel=1e-3)
+    # of several that agree, the one closest in range; a wall behind it and a person beside it do not count
+    wall, person, near = p + [3.0, 0, 0], p + [0, 1.5, 0], p + [0.15, 0.05, 0]
+    assert _associate(box, [wall, person, near, p], [4.0, 0.45, 0.2, 0.25]).index == 3
+    assert _associate(box, [wall], [4.0]).reason == "range"
+    assert _associate(box, [person], [0.45]).reason == "bearing"
+    assert _associate(box, [p], [1.5]).reason == "extent"  # on the ray at the right range, but 1.5 m long
+    assert _associate(box, [], []).reason == "no cluster"
+
+
+def test_no_cluster_when_the_cameras_range_puts_the_drone_out_of_the_plane():
+    q = np.array([5.0, 0.3, 2.2])  # 1.2 m above the lidar plane: whatever the scan holds is not the drone
+    a = _associate(_box_of(q), [[5.0, 0.3, 1.0]], [0.25])
+    assert a.index == -1 and a.reason == "plane"
+    # 0.2 m below the plane at the range from size, but the ray descends: within that range's
+    # error (k sigma) the drone may be in the plane
+    near = np.array([5.0, 0.3, 0.8])
+    assert _associate(_box_of(near), [[5.0, 0.3, 1.0]], [0.25]).index == 0
+    assert _associate(_box_of(near), [[5.0, 0.3, 1.0]], [0.25], params=AssociationParams(k_sigma=0.5)).reason == "plane"
+
+
+def test_the_range_gate_widens_with_the_size_uncertainty():
+    p = np.array([5.0, 0.3, 1.0])
+    box = _box_of(p)
+    behind = p * [1.25, 1.25, 1.0]  # 25 % further along the same bearing
+    assert _associate(box, [behind], [0.25]).index == 0  # within 3 sigma at 10 %
+    tight = AssociationParams(size_range_rel_std=0.03)
+    assert _associate(box, [behind], [0.25], params=tight).reason == "range"

@@ -74,6 +74,12 @@ def markdown(summary: dict[str, Any]) -> str:
     chk = summary.get("check", {})
     lines += [f"Timestamp check: **{'passed' if chk.get('passed') else 'FAILED'}** "
               f"({len(chk.get('problems', []))} problems).", ""]
+    truth, not_made = summary.get("truth", {}), summary.get("evaluation_not_made", [])
+    if truth or not_made:
+        lines += ["## Truth used", ""]
+        lines += [f"- {cam}: {t.get('description', '-')} ({t.get('frames', 0)} frames)" for cam, t in truth.items()]
+        lines += [f"- {line}" for line in not_made]
+        lines += [""]
     det = summary.get("detection", {})
     lines += ["## Table III: detection", "",
               "| modality | correct rate (ours) | correct rate (paper) | avg score | fps (ours, this CPU) | fps (paper, GPU) |",
@@ -99,7 +105,8 @@ def markdown(summary: dict[str, Any]) -> str:
     if axes_note:
         lines += ["", axes_note]
     extra = {k: v for k, v in summary.items() if k not in
-             {"recording", "frames", "detection", "position_mae_mm", "position_pct", "method", "check", "axes_note"}}
+             {"recording", "frames", "detection", "position_mae_mm", "position_pct", "method", "check", "axes_note",
+              "truth", "evaluation_not_made"}}
     if extra:
         lines += ["", "## More metrics", "", "```json", json.dumps(extra, indent=2, default=float), "```"]
     if chk.get("problems"):
