@@ -181,7 +181,8 @@ def test_a_cluster_is_the_drones_only_when_it_agrees_with_the_camera():
     a = _associate(box, [p], [0.25])
     assert a.index == 0 and a.reason == "" and a.size_range_m == pytest.approx(np.linalg.norm(p - [0, 0, 1.2]), rel=1e-3)
     # of several that agree, the one closest in range; a wall behind it and a person beside it do not count
-    wall, person, near = p + [3.0, 0, 0], p + [0, 1.5, 0], p + [0.15, 0.05, 0]
+    o = np.array([0.0, 0.0, 1.2])  # the camera
+    wall, person, near = o + 1.6 * (p - o), p + [0, 1.5, 0], p + [0.15, 0.05, 0]
     assert _associate(box, [wall, person, near, p], [4.0, 0.45, 0.2, 0.25]).index == 3
     assert _associate(box, [wall], [4.0]).reason == "range"
     assert _associate(box, [person], [0.45]).reason == "bearing"
@@ -194,16 +195,35 @@ def test_no_cluster_when_the_cameras_range_puts_the_drone_out_of_the_plane():
     a = _associate(_box_of(q), [[5.0, 0.3, 1.0]], [0.25])
     assert a.index == -1 and a.reason == "plane"
     # 0.2 m below the plane at the range from size, but the ray descends: within that range's
-    # error (k sigma) the drone may be in the plane
+    # error (k sigma) the drone may be in the plane (so the clusters are looked at)
     near = np.array([5.0, 0.3, 0.8])
-    assert _associate(_box_of(near), [[5.0, 0.3, 1.0]], [0.25]).index == 0
+    assert _associate(_box_of(near), [[5.0, 0.3, 1.0]], [0.25]).reason not in ("plane", "")
     assert _associate(_box_of(near), [[5.0, 0.3, 1.0]], [0.25], params=AssociationParams(k_sigma=0.5)).reason == "plane"
 
 
 def test_the_range_gate_widens_with_the_size_uncertainty():
     p = np.array([5.0, 0.3, 1.0])
     box = _box_of(p)
-    behind = p * [1.25, 1.25, 1.0]  # 25 % further along the same bearing
-    assert _associate(box, [behind], [0.25]).index == 0  # within 3 sigma at 10 %
-    tight = AssociationParams(size_range_rel_std=0.03)
+    o = np.array([0.0, 0.0, 1.2])
+    behind = o + 1.2 * (p - o)  # 20 % further along the ray
+    assert _associate(box, [behind], [0.25]).index == 0  # within 3 sigma (5.5 % and 2 px on a 46 px box)
+    tight = AssociationParams(size_range_rel_std=0.01, box_px_std=0.5)
     assert _associate(box, [behind], [0.25], params=tight).reason == "range"
+
+
+def test_a_cluster_that_came_from_off_the_ray_is_not_the_drone():
+    from uav_replay.pipeline.lidar import ClusterHistory
+
+    p = np.array([5.0, 0.3, 1.0])
+    box = _box_of(p)
+    hist = ClusterHistory()
+    person = p + [0.0, 1.0, 0.0]
+    for step in range(11):  # a person walks into the line of sight, 0.1 m a scan
+        hist.step([person - [0.0, 0.1 * step, 0.0]])
+        a = _associate(box, [person - [0.0, 0.1 * step, 0.0]], [0.25], seen_off_ray=hist.seen_off_ray)
+        hist.mark(a.off_ray)
+    assert a.index == -1 and a.reason == "history"  # on the ray now, but it walked in from the side
+    hist.step(np.zeros((0, 3)))  # the person gone: every chain ends
+    assert len(hist.seen_off_ray) == 0
+    hist.step([p])  # the drone's own cluster, appearing where the camera sees it
+    assert not hist.seen_off_ray[0] and _associate(box, [p], [0.25], seen_off_ray=hist.seen_off_ray).index == 0

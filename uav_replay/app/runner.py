@@ -34,7 +34,8 @@ from uav_replay.errors import MissingStreamError
 from uav_replay.geometry import invert_T, make_T, transform_points
 from uav_replay.pipeline.evaluate import Evaluator
 from uav_replay.pipeline.frame import CameraCalibration, FrameResult, LidarFrame
-from uav_replay.pipeline.lidar import LidarBackground, LidarParams, LidarResult, scan_ranges_m, segment_scan
+from uav_replay.pipeline.lidar import (ClusterHistory, LidarBackground, LidarParams, LidarResult, scan_ranges_m,
+                                       segment_scan)
 from uav_replay.pipeline.localize import (AssociationParams, DroneSize, FusionFilter, FusionMeasurement, FusionParams,
                                           LocalizeParams, PaperCalibration, WidthCalibration, WidthCalibrationParams,
                                           associate_cluster, localize_geometric, localize_paper, remove_motion_blur,
@@ -183,6 +184,7 @@ class Runner:
         self.switch = ModalitySwitch(params.modality)
         self.fusion = FusionFilter(params.fusion)
         self.background: LidarBackground | None = None
+        self.cluster_history = ClusterHistory()
         self.paper_calibration: dict[str, PaperCalibration] = {}
         self.width_calibration: dict[str, WidthCalibration] = {}
         if params.width_calibration is not None:
@@ -531,6 +533,7 @@ class Runner:
             centres_w = transform_points(T_world_rig @ self._T_rig_lidar, centres)
         else:
             centres_w = np.zeros((0, 3))
+        self.cluster_history.step(centres_w)
         return LidarFrame(scan.stamp_ns, pts[valid], ids[valid], res, centres_w)
 
     def _localize(self, out: FrameResult, box: np.ndarray, calib: CameraCalibration, T_world_rig: np.ndarray) -> None:
@@ -551,7 +554,9 @@ class Runner:
             a = associate_cluster(box, K=calib.K, T_world_cam=T_world_cam, T_world_lidar=T_world_lidar, drone=drone,
                                   centres_world_m=out.lidar.centres_world_m,
                                   lengths_m=np.array([c.length_geometric_m for c in clusters]),
-                                  beam_increment_rad=inc, params=p.association, localize=p.localize)
+                                  beam_increment_rad=inc, seen_off_ray=self.cluster_history.seen_off_ray,
+                                  params=p.association, localize=p.localize)
+            self.cluster_history.mark(a.off_ray)
             if a.index >= 0:
                 lidar_pt = out.lidar.centres_world_m[a.index]
                 cluster = clusters[a.index]

@@ -245,3 +245,43 @@ def segment_scan(ranges_m: np.ndarray, angles_rad: np.ndarray, *, background: Li
                                 float(L_geo[k]), float(L_paper[k]), float(chord[k]),
                                 np.array([cx[k], cy[k], 0.0]), float(bearing[k])))
     return LidarResult(tuple(out), fg, valid, n_small, background.ready)
+
+
+class ClusterHistory:
+    """Which of a scan's clusters continue a cluster of the previous scan, and whether that chain
+    of clusters was ever seen where the drone was not (off a camera's ray to its detection).
+
+    Call :meth:`step` once per scan with its cluster centres, then :meth:`mark` with whatever a
+    camera ruled out; :attr:`seen_off_ray` holds for the current scan's clusters. A cluster
+    continues the previous scan's nearest one within ``gate_m`` (a walking person moves 3 cm, a
+    drone at 3 m/s 7.5 cm between 40 Hz scans); a scan without clusters ends every chain.
+
+    :param gate_m: the furthest a cluster's centre moves between consecutive scans (m).
+    """
+
+    def __init__(self, gate_m: float = 0.3) -> None:
+        self.gate_m = float(gate_m)
+        self._centres = np.zeros((0, 3))
+        self._off = np.zeros(0, bool)
+
+    def step(self, centres_m: np.ndarray) -> None:
+        """The next scan's cluster centres ``(C, 3)`` m (any fixed frame); inherits the flags."""
+        c = np.asarray(centres_m, np.float64).reshape(-1, 3)
+        off = np.zeros(len(c), bool)
+        if len(c) and len(self._centres):
+            d = np.linalg.norm(c[:, None, :] - self._centres[None, :, :], axis=2)
+            j = np.argmin(d, axis=1)
+            near = d[np.arange(len(c)), j] <= self.gate_m
+            off[near] = self._off[j[near]]
+        self._centres, self._off = c, off
+
+    def mark(self, off_ray: np.ndarray) -> None:
+        """Flag the current scan's clusters ``(C,)`` bool that a camera saw off its ray."""
+        m = np.asarray(off_ray, bool).reshape(-1)
+        if len(m) == len(self._off):
+            self._off |= m
+
+    @property
+    def seen_off_ray(self) -> np.ndarray:
+        """``(C,)`` bool for the current scan's clusters."""
+        return self._off.copy()

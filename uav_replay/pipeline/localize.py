@@ -185,7 +185,8 @@ class AssociationParams:
     :param k_sigma: agreement means within this many standard deviations.
     :param size_range_rel_std: relative error of the range from box size beyond the box's own
         px error: the drone's apparent width changes with its heading (a Phantom's is 0.49 m
-        side-on, 0.59 m corner-on: +-9 % around the mean) and with its tilt.
+        side-on, 0.59 m corner-on: spread evenly over that, 0.029 m = 5.3 % of the mean) and
+        with its tilt.
     :param box_px_std: error of each box edge (px).
     :param lidar_range_std_m: lidar range noise (m): UST-10LX +-40 mm, UTM-30LX +-30 mm (<10 m).
     :param solid_extent_m: the longest chord the drone's solid parts can show in the scan plane
@@ -196,7 +197,7 @@ class AssociationParams:
     """
 
     k_sigma: float = 3.0
-    size_range_rel_std: float = 0.10
+    size_range_rel_std: float = 0.055
     box_px_std: float = 2.0
     lidar_range_std_m: float = 0.04
     solid_extent_m: float = 0.42
@@ -205,8 +206,9 @@ class AssociationParams:
 
 # Why a scan gave no range (stable strings, counted in report.json): the camera's range puts the
 # drone out of the scan plane; or the best cluster is off the camera's ray, at another range, or
-# longer than the drone.
+# longer than the drone; or it came from somewhere off the camera's ray ("history").
 REFUSED_PLANE, REFUSED_BEARING, REFUSED_RANGE, REFUSED_EXTENT = "plane", "bearing", "range", "extent"
+REFUSED_HISTORY = "history"
 
 
 @dataclass(frozen=True, slots=True)
@@ -214,24 +216,32 @@ class Association:
     """:param index: the drone's cluster (index into the scan's clusters), -1 for none.
     :param reason: "" when one was found, else why not: ``"no cluster"`` or a ``REFUSED_*``.
     :param size_range_m: / :param size_range_std_m: the range along the ray from the box size, and its sigma.
+    :param range_m: / :param miss_m: the chosen cluster's range along the ray and distance from it (NaN: none).
+    :param off_ray: ``(C,)`` bool, the clusters too far from the camera's ray to be the drone
+        (for :meth:`~uav_replay.pipeline.lidar.ClusterHistory.mark`).
     """
 
     index: int
     reason: str
     size_range_m: float
     size_range_std_m: float
+    range_m: float = float("nan")
+    miss_m: float = float("nan")
+    off_ray: np.ndarray = field(default_factory=lambda: np.zeros(0, bool), repr=False)
 
 
 def associate_cluster(box_xyxy_px: np.ndarray, *, K: np.ndarray, T_world_cam: np.ndarray, T_world_lidar: np.ndarray,
                       drone: DroneSize, centres_world_m: np.ndarray, lengths_m: np.ndarray,
-                      beam_increment_rad: float, params: AssociationParams = AssociationParams(),
+                      beam_increment_rad: float, seen_off_ray: np.ndarray | None = None,
+                      params: AssociationParams = AssociationParams(),
                       localize: LocalizeParams = LocalizeParams()) -> Association:
     """The lidar cluster that is the drone in a camera's box, or none (the range then comes from the box size).
 
     A cluster is the drone's only when everything the camera says agrees with it within the
     uncertainties (``k_sigma``): the range from the box size puts the drone in the scan plane
     somewhere within its own error (*plane*); the cluster is on the camera's ray, no further from
-    it than the drone's half diagonal plus the box centre's error at that range (*bearing*); its
+    it than the plane's cut through the drone can be plus the box centre's error at that range
+    (*bearing*); its
     range along the ray (after ``localize.lidar_surface_offset_m``) matches the range from size
     (*range*); and it is no longer than the drone can show (*extent*). The nearest-to-the-ray
     rule alone took walls and people of a real scan as the drone (issue #18: depth error
@@ -241,6 +251,11 @@ def associate_cluster(box_xyxy_px: np.ndarray, *, K: np.ndarray, T_world_cam: np
         :param T_world_lidar: ``(4, 4)`` poses. :param drone: its size in this camera (the range from size).
     :param centres_world_m: ``(C, 3)`` cluster centres (world, m); :param lengths_m: ``(C,)`` their length L (m).
     :param beam_increment_rad: the scan's angular step (the cluster's ends are uncertain by a beam).
+    :param seen_off_ray: ``(C,)`` bool, clusters that continue one seen off a camera's ray before
+        (:class:`~uav_replay.pipeline.lidar.ClusterHistory`): never the drone's. A person who
+        walks into the drone's line of sight agrees with it for a moment (issue #18's office
+        scans: 20 of 580 RGB frames within 3 % of the range from size), but came from elsewhere;
+        the drone's cluster appears where the camera sees the drone and stays on its ray.
     """
     c, size = _box_centre_size(box_xyxy_px)
     ray = np.linalg.inv(np.asarray(K, np.float64)) @ np.array([c[0], c[1], 1.0])
@@ -255,19 +270,21 @@ def associate_cluster(box_xyxy_px: np.ndarray, *, K: np.ndarray, T_world_cam: np
     h_o, h_d = float(T_lw[2, :3] @ o + T_lw[2, 3]), float(T_lw[2, :3] @ d)
     h = [h_o + (s_size + sgn * k * sd) * h_d for sgn in (-1, 1)]
     h_min = 0.0 if h[0] * h[1] <= 0 else min(abs(h[0]), abs(h[1]))
-    if h_min > drone.height_m / 2 + params.plane_margin_m:
-        return Association(-1, REFUSED_PLANE, s_size, sd)
+    in_plane = h_min <= drone.height_m / 2 + params.plane_margin_m
     P = np.asarray(centres_world_m, np.float64).reshape(-1, 3)
     if not len(P):
-        return Association(-1, "no cluster", s_size, sd)
+        return Association(-1, "no cluster" if in_plane else REFUSED_PLANE, s_size, sd, off_ray=np.zeros(0, bool))
     if localize.lidar_surface_offset_m:
         v = P - np.asarray(T_world_lidar, np.float64)[:3, 3]
         P = P + localize.lidar_surface_offset_m * v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-9)
     t = (P - o) @ d
     miss = np.linalg.norm(P - o - t[:, None] * d, axis=1)
     fx = float(K[0][0])
-    half_diag = float(np.hypot(drone.width_m, drone.height_m)) / 2
-    bearing_ok = (t > 0) & (miss <= np.minimum(half_diag + k * np.abs(t) * params.box_px_std / fx,
+    # The box centre's ray passes through the drone's centre; the cluster (pushed back by the
+    # surface offset) is the plane's cut through the drone: up to half its height below or
+    # above that, and off it sideways by what the near side hides (a quarter of its width).
+    off_m = float(np.hypot(drone.height_m / 2, drone.width_m / 4))
+    bearing_ok = (t > 0) & (miss <= np.minimum(off_m + k * np.abs(t) * params.box_px_std / fx,
                                                localize.max_ray_miss_m))
     range_z = np.abs(t - s_size) / np.hypot(sd, params.lidar_range_std_m)
     range_ok = range_z <= k
@@ -275,12 +292,17 @@ def associate_cluster(box_xyxy_px: np.ndarray, *, K: np.ndarray, T_world_cam: np
     width_at_t = size[0] * np.abs(t) / (fx * norm)
     sigma_L = np.sqrt(2.0) * np.abs(t) * abs(beam_increment_rad) + params.lidar_range_std_m
     extent_ok = L <= np.maximum(params.solid_extent_m, width_at_t) + k * sigma_L
-    ok = bearing_ok & range_ok & extent_ok
+    before = np.zeros(len(P), bool) if seen_off_ray is None else np.asarray(seen_off_ray, bool).reshape(len(P))
+    if not in_plane:
+        return Association(-1, REFUSED_PLANE, s_size, sd, off_ray=~bearing_ok)
+    ok = bearing_ok & range_ok & extent_ok & ~before
     if np.any(ok):
-        return Association(int(np.argmin(np.where(ok, range_z, np.inf))), "", s_size, sd)
+        i = int(np.argmin(np.where(ok, range_z, np.inf)))
+        return Association(i, "", s_size, sd, float(t[i]), float(miss[i]), ~bearing_ok)
     j = int(np.argmin(np.where(t > 0, miss, np.inf))) if np.any(t > 0) else 0
-    reason = REFUSED_BEARING if not bearing_ok[j] else REFUSED_RANGE if not range_ok[j] else REFUSED_EXTENT
-    return Association(-1, reason, s_size, sd)
+    reason = (REFUSED_BEARING if not bearing_ok[j] else REFUSED_HISTORY if before[j]
+              else REFUSED_RANGE if not range_ok[j] else REFUSED_EXTENT)
+    return Association(-1, reason, s_size, sd, off_ray=~bearing_ok)
 
 
 def _size_depth_m(ray: np.ndarray, size_px: np.ndarray, K: np.ndarray, drone: DroneSize,
