@@ -152,3 +152,9 @@ def test_a_round_airframe_projects_to_the_same_centre_whatever_its_heading():
     assert np.ptp(box[:, 0]) > 1.0  # a box's corners swing it by several px
     with pytest.raises(ValueError):
         project_box_centres_px(np.array(poses), half_extents_m=half, K=K, T_world_cam=T_world_cam, shape="sphere")
+
+
+def test_an_empty_track_is_no_estimate_not_a_crash():
+    t_ref = np.arange(0, 3_000_000_000, 10_000_000, dtype=np.int64)
+    r = estimate_motion_offset(np.zeros(0, np.int64), np.zeros((0, 1)), t_ref, np.zeros((len(t_ref), 1)))
+    assert not r.ok and "found 0" in r.reason

@@ -120,9 +120,10 @@ def estimate_motion_offset(meas_t_ns: np.ndarray, meas: np.ndarray, ref_t_ns: np
     :returns: :class:`MotionOffset`; ``ok`` False (with ``reason``) when too few samples overlap.
     """
     mt = np.asarray(meas_t_ns, np.int64).reshape(-1)
-    m = np.asarray(meas, np.float64).reshape(len(mt), -1)
     rt = np.asarray(ref_t_ns, np.int64).reshape(-1)
     r = np.asarray(ref, np.float64).reshape(len(rt), -1)
+    # no measurements at all (a lidar that never saw the drone): an empty track of the truth's dimension
+    m = np.asarray(meas, np.float64).reshape(len(mt), -1) if len(mt) else np.zeros((0, r.shape[1]))
     if m.shape[1] != r.shape[1]:
         raise ValueError(f"expected measurements and reference of the same dimension, found {m.shape[1]} "
                          f"and {r.shape[1]}")
