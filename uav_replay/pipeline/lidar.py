@@ -14,7 +14,8 @@ the object's length
 * ``"paper"``: ``L = 2 D tan(N_p / 4 deg)`` as printed, which uses the whole angular width
   ``N_p * 0.25 deg`` as the half-angle and is about twice too large.
 
-Ranges: NaN = invalid return, +inf = nothing within range (neither is ever foreground). The
+Ranges: NaN = invalid return, +inf = nothing within range (neither is ever foreground); a raw
+scan's error codes become those by the limits its message states (:func:`scan_ranges_m`). The
 lidar frame is x forward, y left, z up; beam ``i`` points at ``angles_rad[i]`` from +x towards +y.
 """
 
@@ -171,6 +172,25 @@ class LidarResult:
     background_ready: bool
 
 
+def scan_ranges_m(ranges_m: np.ndarray, *, range_min_m: float, range_max_m: float) -> np.ndarray:
+    """A scan's ranges as the stages read them, by the geometry its own message states.
+
+    Below the message's ``range_min`` a value is an error code, not a distance (Hokuyo's driver
+    writes 0.001 m for a beam without a valid echo, others 0): NaN. Above ``range_max``: +inf
+    (nothing within range). A ``range_max`` not above ``range_min`` (unset, as Foxglove's
+    LaserScan has none) bounds nothing.
+
+    :param ranges_m: ``(B,)`` raw ranges, m. :returns: ``(B,) float64``.
+    """
+    r = np.array(ranges_m, np.float64).reshape(-1)
+    lo = float(range_min_m) if np.isfinite(range_min_m) else 0.0
+    with np.errstate(invalid="ignore"):
+        r[r < lo] = np.nan
+        if np.isfinite(range_max_m) and range_max_m > lo:
+            r[r > range_max_m] = np.inf
+    return r
+
+
 def segment_scan(ranges_m: np.ndarray, angles_rad: np.ndarray, *, background: LidarBackground,
                  params: LidarParams = LidarParams()) -> LidarResult:
     """Foreground clusters of one scan against ``background`` (which this does not modify).
@@ -225,3 +245,43 @@ def segment_scan(ranges_m: np.ndarray, angles_rad: np.ndarray, *, background: Li
                                 float(L_geo[k]), float(L_paper[k]), float(chord[k]),
                                 np.array([cx[k], cy[k], 0.0]), float(bearing[k])))
     return LidarResult(tuple(out), fg, valid, n_small, background.ready)
+
+
+class ClusterHistory:
+    """Which of a scan's clusters continue a cluster of the previous scan, and whether that chain
+    of clusters was ever seen where the drone was not (off a camera's ray to its detection).
+
+    Call :meth:`step` once per scan with its cluster centres, then :meth:`mark` with whatever a
+    camera ruled out; :attr:`seen_off_ray` holds for the current scan's clusters. A cluster
+    continues the previous scan's nearest one within ``gate_m`` (a walking person moves 3 cm, a
+    drone at 3 m/s 7.5 cm between 40 Hz scans); a scan without clusters ends every chain.
+
+    :param gate_m: the furthest a cluster's centre moves between consecutive scans (m).
+    """
+
+    def __init__(self, gate_m: float = 0.3) -> None:
+        self.gate_m = float(gate_m)
+        self._centres = np.zeros((0, 3))
+        self._off = np.zeros(0, bool)
+
+    def step(self, centres_m: np.ndarray) -> None:
+        """The next scan's cluster centres ``(C, 3)`` m (any fixed frame); inherits the flags."""
+        c = np.asarray(centres_m, np.float64).reshape(-1, 3)
+        off = np.zeros(len(c), bool)
+        if len(c) and len(self._centres):
+            d = np.linalg.norm(c[:, None, :] - self._centres[None, :, :], axis=2)
+            j = np.argmin(d, axis=1)
+            near = d[np.arange(len(c)), j] <= self.gate_m
+            off[near] = self._off[j[near]]
+        self._centres, self._off = c, off
+
+    def mark(self, off_ray: np.ndarray) -> None:
+        """Flag the current scan's clusters ``(C,)`` bool that a camera saw off its ray."""
+        m = np.asarray(off_ray, bool).reshape(-1)
+        if len(m) == len(self._off):
+            self._off |= m
+
+    @property
+    def seen_off_ray(self) -> np.ndarray:
+        """``(C,)`` bool for the current scan's clusters."""
+        return self._off.copy()
