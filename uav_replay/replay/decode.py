@@ -24,7 +24,6 @@ encapsulation, a length that does not add up) goes to the dynamic decoder instea
 
 from __future__ import annotations
 
-import re
 import struct
 from typing import Any, Callable
 
@@ -32,6 +31,7 @@ import numpy as np
 from mcap.records import Schema
 
 from uav_replay.replay.fields import ROS2_FIELD, ROS2_PRIMITIVES, ros2_sections
+from uav_replay.schemas.contract import StreamSpec
 from uav_replay.schemas.records import (
     ROS_RECORDS,
     CameraInfoRecord,
