@@ -48,6 +48,12 @@ REJECT_EXCLUDED = "excluded_zone"
 REJECT_FG_FRACTION = "foreground_fraction"
 REJECT_STATIC = "static_heat"
 REJECT_BACKGROUND = "background"
+REJECT_CLUTTER = "clutter"
+
+# Detection methods (``ThermalParams.method``): local contrast (default) or the paper's global Yen threshold.
+METHOD_LOCAL = "local"
+METHOD_YEN = "yen"
+METHODS = (METHOD_LOCAL, METHOD_YEN)
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,6 +110,29 @@ class ThermalParams:
     :param merge_gap: accepted blobs closer than ``merge_gap`` times the larger one's smaller side
         (and at least ``closing_px``) in both x and y are one target: a close drone's motors and
         body separate under the threshold. Their union box is reported (0 disables).
+    :param method: ``"local"`` (default): local-contrast seeds grown from the hot core to the warm
+        body (:func:`detect_thermal` docstring); ``"yen"``: the paper's global Yen threshold with
+        the checks above (the baseline; 14 % of labelled frames at IoU >= 0.3 on the real clips).
+        The parameters below are the local method's; the ones above are Yen's, except
+        ``max_area_fraction``, ``max_aspect`` and ``max_background_fraction``, which both use.
+    :param local_cells: the coarse background is a median on a grid of about this many cells
+        across the frame's width (8 px cells on 320 x 256 frames, 16 px on 640 x 512).
+    :param local_seed_k / local_seed_min: a seed pixel is above the coarse background by at least
+        ``local_seed_k`` robust sigmas of the frame's residual and ``local_seed_min`` grey levels.
+    :param local_grow_frac: a seed grows into the connected pixels above ``ring + f * (peak - ring)``
+        (``ring`` = median of a ring around it): the motors' hot spots join through the warm body.
+    :param local_min_contrast: peak minus ring median, grey levels.
+    :param local_max_ring_noise: the ring's robust sigma at most this fraction of the contrast (a
+        blob in the tree line or in clouds sits in a ring as busy as itself).
+    :param local_max_activity: a seed is skipped when the coarse background's local activity
+        (median absolute deviation of the cells around it) exceeds this fraction of its peak.
+    :param local_min_area_px: grown blob area, px. :param local_max_seeds: strongest seeds examined.
+    :param local_border_px: blobs within this many px of the frame's edge are rejected (the real
+        clips' encoder leaves a bright last row).
+    :param box_margin_px: ``(w, h)`` px added to the grown box (half on each side): the labelled
+        airframe (propellers, cool arms) extends beyond its warm pixels by a near-constant margin:
+        fitted on the training clips' labels (median label-minus-blob 7.1 x 4.9 px at
+        ``local_grow_frac`` 0.08, slope 1.1 / 0.7 in size). Scaled by ``frame width / 320``.
     """
 
     closing_px: int = 5
@@ -133,8 +162,25 @@ class ThermalParams:
     max_border_background_fraction: float = 0.1
     text_max_height_px: int = 22
     merge_gap: float = 0.25
+    method: str = METHOD_LOCAL
+    local_cells: int = 40
+    local_seed_k: float = 5.0
+    local_seed_min: float = 14.0
+    local_grow_frac: float = 0.12
+    local_min_contrast: float = 20.0
+    local_max_ring_noise: float = 0.25
+    local_max_activity: float = 0.15
+    local_min_area_px: int = 4
+    local_max_seeds: int = 8
+    local_border_px: int = 4
+    box_margin_px: tuple[float, float] = (7.0, 5.0)
 
     def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"expected method in {', '.join(METHODS)}, found {self.method!r}")
+        if not 0.0 < self.local_grow_frac < 1.0 or self.local_cells < 3 or self.local_max_seeds < 1:
+            raise ValueError(f"expected 0 < local_grow_frac < 1, local_cells >= 3, local_max_seeds >= 1, found "
+                             f"{self.local_grow_frac}, {self.local_cells}, {self.local_max_seeds}")
         if not 0.0 <= self.core_weight <= 1.0 or not 0.0 <= self.max_static_fraction <= 1.0 \
                 or not 0.0 <= self.max_background_fraction <= 1.0:
             raise ValueError(f"expected core_weight, max_static_fraction and max_background_fraction in [0, 1], "
@@ -675,6 +721,8 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
         r = np.asarray(roi_xyxy, np.float64).reshape(4)
         x1, y1 = int(np.clip(r[0], 0, W - 1)), int(np.clip(r[1], 0, H - 1))
         roi = np.array([x1, y1, int(np.clip(r[2], x1 + 1, W)), int(np.clip(r[3], y1 + 1, H))], np.int64)
+    if params.method == METHOD_LOCAL:
+        return _detect_local(img, roi, params, background)
     ox, oy = int(roi[0]), int(roi[1])
     sub = img[oy:int(roi[3]), ox:int(roi[2])]
     if not sub.flags.c_contiguous:
@@ -841,6 +889,140 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
         boxes_a, scores_a = merge_near_boxes(boxes_a, scores_a, gap=params.merge_gap, min_gap_px=params.closing_px)
     order = np.argsort(-scores_a, kind="stable")
     return result(tuple(cands), boxes_a[order], scores_a[order], None)
+
+
+def _detect_local(img: np.ndarray, roi: np.ndarray, params: ThermalParams,
+                  background: ThermalBackground | None) -> ThermalResult:
+    """The local-contrast method (``ThermalParams.method == "local"``) in the window ``roi``.
+
+    1. Coarse background: the window averaged into cells of ``W / local_cells`` px (``W`` the
+       frame's width, so the cells do not depend on the window), a 5 x 5-cell median on them
+       (robust to a target covering a few cells), bilinearly upsampled. Seeds: pixels above it by
+       ``max(local_seed_k * sigma, local_seed_min)``, ``sigma`` the window's robust residual std.
+       Seeds whose cells are busy (trees, clouds: ``local_max_activity``) are skipped before any
+       per-blob work; the ``local_max_seeds`` strongest are examined.
+    2. Growth, per seed: in a window 1.5x its size plus 4 px, the ring (2 px border) median is the
+       local background; the blob is the connected pixels above ``ring + local_grow_frac * (peak -
+       ring)`` that touch the seed; the window doubles (at most twice) while the blob reaches its edge.
+    3. Checks: contrast, ring noise (clutter), area, aspect, the frame's border, and the
+       :class:`ThermalBackground` when armed; seeds that grew into one blob give one box.
+    4. The box grows by ``box_margin_px`` (the labelled airframe beyond the warm pixels).
+    """
+    H, W = img.shape
+    ox, oy, ex, ey = (int(v) for v in roi)
+    sub = img[oy:ey, ox:ex]
+    sh, sw = sub.shape
+    f = max(int(round(W / params.local_cells)), 2)
+    gw, gh = max(sw // f, 3), max(sh // f, 3)
+    small = cv2.resize(sub, (gw, gh), interpolation=cv2.INTER_AREA)
+    med = cv2.medianBlur(small, 5)
+    activity = cv2.medianBlur(cv2.absdiff(small, med), 5)
+    bg = cv2.resize(med, (sw, sh), interpolation=cv2.INTER_LINEAR)
+    resid = cv2.subtract(sub, bg)  # saturating: only warmer than the background
+    d = sub[::4, ::4].astype(np.int16) - bg[::4, ::4]
+    dm = np.median(d)
+    sigma = 1.4826 * float(np.median(np.abs(d - dm))) + 0.5
+    thr = int(min(max(params.local_seed_k * sigma, params.local_seed_min), 254))
+    seed = (resid > thr).view(np.uint8)
+    grown = np.zeros_like(seed)
+    hist = cv2.calcHist([np.ascontiguousarray(sub[::2, ::2])], [0], None, [256], [0, 256]).reshape(256).astype(np.int64)
+    bg_fit = background.fit(img) if background is not None else None
+    n, lab, st, cen = cv2.connectedComponentsWithStats(seed, connectivity=8)
+    e = params.local_border_px
+    max_area = min(params.max_area_px, params.max_area_fraction * H * W)
+    order: list[int] = []
+    if n > 1:
+        ys, xs = np.nonzero(seed)
+        ls = lab[ys, xs]
+        peak = np.zeros(n, np.float64)
+        np.maximum.at(peak, ls, resid[ys, xs])
+        cy = np.clip((cen[1:, 1] * gh / sh).astype(int), 0, gh - 1)
+        cx = np.clip((cen[1:, 0] * gw / sw).astype(int), 0, gw - 1)
+        gx, gy = st[1:, 0] + ox, st[1:, 1] + oy
+        ok = ((activity[cy, cx] < params.local_max_activity * peak[1:]) & (st[1:, 2] * st[1:, 3] <= max_area)
+              & (gx >= e) & (gy >= e) & (gx + st[1:, 2] <= W - e) & (gy + st[1:, 3] <= H - e))
+        idx = np.flatnonzero(ok) + 1
+        order = idx[np.argsort(-peak[idx], kind="stable")][:params.local_max_seeds].tolist()
+    cands: list[BlobCandidate] = []
+    acc: list[tuple[np.ndarray, float]] = []
+    nan = float("nan")
+    mx = params.box_margin_px[0] * W / 320.0
+    my = params.box_margin_px[1] * H / 256.0
+    for i in order:
+        x, y, w, h = (int(v) for v in st[i, :4])
+        m = max(w, h) // 2 + 4
+        for _ in range(3):
+            x1, y1, x2, y2 = max(x - m, 0), max(y - m, 0), min(x + w + m, sw), min(y + h + m, sh)
+            win = sub[y1:y2, x1:x2]
+            ring = np.concatenate([win[:2].ravel(), win[-2:].ravel(), win[2:-2, :2].ravel(), win[2:-2, -2:].ravel()])
+            ring_med = float(np.median(ring))
+            in_seed = lab[y1:y2, x1:x2] == i
+            top = float(win[in_seed].max())
+            if top <= ring_med:
+                break
+            level = ring_med + params.local_grow_frac * (top - ring_med)
+            n2, l2, s2, _ = cv2.connectedComponentsWithStats((win > level).view(np.uint8), connectivity=8)
+            js = np.unique(l2[in_seed])
+            js = js[js > 0]
+            bx1, by1 = int(s2[js, 0].min()), int(s2[js, 1].min())
+            bx2, by2 = int((s2[js, 0] + s2[js, 2]).max()), int((s2[js, 1] + s2[js, 3]).max())
+            reaches = ((bx1 == 0 < x1) or (by1 == 0 < y1) or (bx2 == x2 - x1 and x2 < sw) or (by2 == y2 - y1 and y2 < sh))
+            if not reaches or (bx2 - bx1) * (by2 - by1) > max_area:
+                break
+            m *= 2
+        if top <= ring_med:
+            continue
+        blob = np.isin(l2[by1:by2, bx1:bx2], js)
+        grown[y1 + by1:y1 + by2, x1 + bx1:x1 + bx2] |= blob.view(np.uint8)
+        bw, bh = bx2 - bx1, by2 - by1
+        area = int(blob.sum())
+        box = np.array([x1 + bx1 + ox, y1 + by1 + oy, x1 + bx2 + ox, y1 + by2 + oy], np.float64)
+        contrast = top - ring_med
+        noise = 1.4826 * float(np.median(np.abs(ring.astype(np.float64) - ring_med)))
+        inside = win[by1:by2, bx1:bx2][blob]
+        core = float(np.clip((top - float(np.median(inside))) / max(contrast, 1.0), 0.0, 1.0))
+        reasons: list[str] = []
+        if contrast < params.local_min_contrast:
+            reasons.append(REJECT_CONTRAST)
+        if noise > params.local_max_ring_noise * contrast:
+            reasons.append(REJECT_CLUTTER)
+        if area < params.local_min_area_px:
+            reasons.append(REJECT_AREA_SMALL)
+        if area > max_area:
+            reasons.append(REJECT_AREA_LARGE)
+        aspect = max(bw / bh, bh / bw)
+        if aspect > params.max_aspect:
+            reasons.append(REJECT_ASPECT)
+        if box[0] < e or box[1] < e or box[2] > W - e or box[3] > H - e:
+            reasons.append(REJECT_BORDER)
+        background_fraction = 0.0
+        if bg_fit is not None and not reasons:
+            gx0, gy0 = int(box[0]), int(box[1])
+            background_fraction = background.background_fraction(img, bg_fit, blob, gx0, gy0)
+            if background_fraction > params.max_background_fraction:
+                part = background.novel_box(img, bg_fit, blob, gx0, gy0)
+                if part is not None and min(part[2] - part[0], part[3] - part[1]) >= 2:
+                    box = part  # a target in front of a fixture: keep the part that is new
+                else:
+                    reasons.append(REJECT_BACKGROUND)
+        score = 0.0
+        if not reasons:
+            clean = 1.0 - 0.5 * min(noise / max(contrast, 1.0) / params.local_max_ring_noise, 1.0)
+            score = float(np.clip(contrast / 100.0, 0.05, 1.0) * clean * (0.6 + 0.4 * min(area / 30.0, 1.0)))
+            if not any(box[0] < q[2] and q[0] < box[2] and box[1] < q[3] and q[1] < box[3] for q, _ in acc):
+                acc.append((box, score))  # seeds that grew into one blob: one box
+        cands.append(BlobCandidate(box, area, area / float(bw * bh), aspect, contrast, nan, 0, score, tuple(reasons),
+                                   core, 0.0, background_fraction))
+    if acc:
+        boxes = np.array([b for b, _ in acc]) + np.array([-mx / 2, -my / 2, mx / 2, my / 2])
+        scores = np.array([s_ for _, s_ in acc])
+        o = np.argsort(-scores, kind="stable")
+        boxes, scores = boxes[o], scores[o]
+    else:
+        boxes, scores = np.zeros((0, 4), np.float64), np.zeros(0)
+    best = boxes[0].copy() if len(boxes) else None
+    return ThermalResult(hist, thr, -1, float(seed.mean()), seed, grown, roi, tuple(cands), boxes, scores, best,
+                         float(scores[0]) if len(scores) else 0.0, None, None, bg_fit)
 
 
 def merge_near_boxes(boxes_xyxy_px: np.ndarray, scores: np.ndarray, *, gap: float,
