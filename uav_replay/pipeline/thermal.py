@@ -54,6 +54,11 @@ REJECT_CLUTTER = "clutter"
 METHOD_LOCAL = "local"
 METHOD_YEN = "yen"
 METHODS = (METHOD_LOCAL, METHOD_YEN)
+# The real Svanström clips' labels (320 x 256) box the whole airframe: median label minus grown
+# blob 7.1 x 4.9 px on the training clips (slope 1.1 / 0.7 against the blob's size, so a margin,
+# not a factor); with it 100 % of their labelled frames reach IoU 0.3 when the blob is found,
+# without it 62 % (the blob alone is the warm 40-60 % of the label's area).
+CLIP_BOX_MARGIN_PX = (7.0, 5.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,13 +115,19 @@ class ThermalParams:
     :param merge_gap: accepted blobs closer than ``merge_gap`` times the larger one's smaller side
         (and at least ``closing_px``) in both x and y are one target: a close drone's motors and
         body separate under the threshold. Their union box is reported (0 disables).
-    :param method: ``"local"`` (default): local-contrast seeds grown from the hot core to the warm
-        body (:func:`detect_thermal` docstring); ``"yen"``: the paper's global Yen threshold with
-        the checks above (the baseline; 14 % of labelled frames at IoU >= 0.3 on the real clips).
+    :param method: ``"yen"`` (default, the rig's): the paper's global Yen threshold with the checks
+        above (20.7 % of the real training clips' labelled frames at IoU >= 0.3); ``"local"``:
+        local-contrast seeds grown from the hot core to the warm body (:func:`_detect_local`;
+        :func:`clip_params`, 94.5 % there). Not yet the rig's default: a close drone larger than
+        the background's median (80 px on 640 x 512) is lost in it, and the rig's tests of fixtures,
+        AGC and hover are the Yen path's.
         The parameters below are the local method's; the ones above are Yen's, except
         ``max_area_fraction``, ``max_aspect`` and ``max_background_fraction``, which both use.
     :param local_cells: the coarse background is a median on a grid of about this many cells
         across the frame's width (8 px cells on 320 x 256 frames, 16 px on 640 x 512).
+    :param local_median_cells: side of that median (odd, cells): a target covering less than
+        half of it stays out of the background (5: 40 px on 320 x 256 frames; 9 there lost the
+        drones near the tree line: 55 % instead of 94 % of the training subset's frames).
     :param local_seed_k / local_seed_min: a seed pixel is above the coarse background by at least
         ``local_seed_k`` robust sigmas of the frame's residual and ``local_seed_min`` grey levels.
     :param local_grow_frac: a seed grows into the connected pixels above ``ring + f * (peak - ring)``
@@ -129,10 +140,10 @@ class ThermalParams:
     :param local_min_area_px: grown blob area, px. :param local_max_seeds: strongest seeds examined.
     :param local_border_px: blobs within this many px of the frame's edge are rejected (the real
         clips' encoder leaves a bright last row).
-    :param box_margin_px: ``(w, h)`` px added to the grown box (half on each side): the labelled
-        airframe (propellers, cool arms) extends beyond its warm pixels by a near-constant margin:
-        fitted on the training clips' labels (median label-minus-blob 7.1 x 4.9 px at
-        ``local_grow_frac`` 0.08, slope 1.1 / 0.7 in size). Scaled by ``frame width / 320``.
+    :param box_margin_px: ``(w, h)`` px added to the grown box (half on each side) for a truth
+        convention that boxes the airframe beyond its warm pixels (propellers at air temperature,
+        blur). ``(0, 0)``: the simulator's truth boxes its warm parts. :data:`CLIP_BOX_MARGIN_PX`
+        is the real clips' (Svanström labels).
     """
 
     closing_px: int = 5
@@ -162,8 +173,9 @@ class ThermalParams:
     max_border_background_fraction: float = 0.1
     text_max_height_px: int = 22
     merge_gap: float = 0.25
-    method: str = METHOD_LOCAL
+    method: str = METHOD_YEN
     local_cells: int = 40
+    local_median_cells: int = 5
     local_seed_k: float = 5.0
     local_seed_min: float = 14.0
     local_grow_frac: float = 0.12
@@ -173,11 +185,13 @@ class ThermalParams:
     local_min_area_px: int = 4
     local_max_seeds: int = 8
     local_border_px: int = 4
-    box_margin_px: tuple[float, float] = (7.0, 5.0)
+    box_margin_px: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f"expected method in {', '.join(METHODS)}, found {self.method!r}")
+        if self.local_median_cells < 3 or self.local_median_cells % 2 == 0:
+            raise ValueError(f"expected an odd local_median_cells >= 3, found {self.local_median_cells}")
         if not 0.0 < self.local_grow_frac < 1.0 or self.local_cells < 3 or self.local_max_seeds < 1:
             raise ValueError(f"expected 0 < local_grow_frac < 1, local_cells >= 3, local_max_seeds >= 1, found "
                              f"{self.local_grow_frac}, {self.local_cells}, {self.local_max_seeds}")
@@ -190,6 +204,18 @@ class ThermalParams:
         if self.closing_px < 0 or self.min_area_px < 1 or self.max_area_px < self.min_area_px:
             raise ValueError(f"expected closing_px >= 0 and 1 <= min_area_px <= max_area_px, found "
                              f"{self.closing_px}, {self.min_area_px}, {self.max_area_px}")
+
+
+def clip_params() -> "ThermalParams":
+    """The configuration for outdoor video with a moving camera (the real Svanström clips).
+
+    Tuned on the training clips only (:mod:`uav_replay.app.clips` split): contrast >= 100 and
+    area <= 600 px, because the drones' accepted blobs there have contrast 137-190 and area 13-206
+    px (5th-95th percentile) where half of the negatives' (birds, airplanes, helicopters) have a
+    contrast under 112 or an area over 182 px; on a 26-clip training subset this keeps 94.0 % of
+    the labelled frames at IoU >= 0.3 and halves the negatives' boxed frames (76 % -> 50 %).
+    """
+    return ThermalParams(method=METHOD_LOCAL, box_margin_px=CLIP_BOX_MARGIN_PX, local_min_contrast=100.0, max_area_px=600)
 
 
 @dataclass(frozen=True, slots=True)
@@ -722,7 +748,7 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
         x1, y1 = int(np.clip(r[0], 0, W - 1)), int(np.clip(r[1], 0, H - 1))
         roi = np.array([x1, y1, int(np.clip(r[2], x1 + 1, W)), int(np.clip(r[3], y1 + 1, H))], np.int64)
     if params.method == METHOD_LOCAL:
-        return _detect_local(img, roi, params, background)
+        return _detect_local(img, roi, params, static, background)
     ox, oy = int(roi[0]), int(roi[1])
     sub = img[oy:int(roi[3]), ox:int(roi[2])]
     if not sub.flags.c_contiguous:
@@ -891,12 +917,12 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
     return result(tuple(cands), boxes_a[order], scores_a[order], None)
 
 
-def _detect_local(img: np.ndarray, roi: np.ndarray, params: ThermalParams,
+def _detect_local(img: np.ndarray, roi: np.ndarray, params: ThermalParams, static: StaticHeatModel | None,
                   background: ThermalBackground | None) -> ThermalResult:
     """The local-contrast method (``ThermalParams.method == "local"``) in the window ``roi``.
 
     1. Coarse background: the window averaged into cells of ``W / local_cells`` px (``W`` the
-       frame's width, so the cells do not depend on the window), a 5 x 5-cell median on them
+       frame's width, so the cells do not depend on the window), a ``local_median_cells`` median on them
        (robust to a target covering a few cells), bilinearly upsampled. Seeds: pixels above it by
        ``max(local_seed_k * sigma, local_seed_min)``, ``sigma`` the window's robust residual std.
        Seeds whose cells are busy (trees, clouds: ``local_max_activity``) are skipped before any
@@ -904,8 +930,10 @@ def _detect_local(img: np.ndarray, roi: np.ndarray, params: ThermalParams,
     2. Growth, per seed: in a window 1.5x its size plus 4 px, the ring (2 px border) median is the
        local background; the blob is the connected pixels above ``ring + local_grow_frac * (peak -
        ring)`` that touch the seed; the window doubles (at most twice) while the blob reaches its edge.
-    3. Checks: contrast, ring noise (clutter), area, aspect, the frame's border, and the
-       :class:`ThermalBackground` when armed; seeds that grew into one blob give one box.
+    3. Checks: contrast, ring noise (clutter), area, aspect, the frame's border, a row of glyphs
+       (``text_row_min``), the :class:`StaticHeatModel` and :class:`ThermalBackground` when given;
+       seeds that grew into one blob give one box, and accepted boxes within ``merge_gap`` of each
+       other (a close drone's motors beside its body) one union box.
     4. The box grows by ``box_margin_px`` (the labelled airframe beyond the warm pixels).
     """
     H, W = img.shape
@@ -915,8 +943,9 @@ def _detect_local(img: np.ndarray, roi: np.ndarray, params: ThermalParams,
     f = max(int(round(W / params.local_cells)), 2)
     gw, gh = max(sw // f, 3), max(sh // f, 3)
     small = cv2.resize(sub, (gw, gh), interpolation=cv2.INTER_AREA)
-    med = cv2.medianBlur(small, 5)
-    activity = cv2.medianBlur(cv2.absdiff(small, med), 5)
+    k = params.local_median_cells
+    med = cv2.medianBlur(small, k)
+    activity = cv2.medianBlur(cv2.absdiff(small, med), k)
     bg = cv2.resize(med, (sw, sh), interpolation=cv2.INTER_LINEAR)
     resid = cv2.subtract(sub, bg)  # saturating: only warmer than the background
     d = sub[::4, ::4].astype(np.int16) - bg[::4, ::4]
@@ -943,11 +972,19 @@ def _detect_local(img: np.ndarray, roi: np.ndarray, params: ThermalParams,
               & (gx >= e) & (gy >= e) & (gx + st[1:, 2] <= W - e) & (gy + st[1:, 3] <= H - e))
         idx = np.flatnonzero(ok) + 1
         order = idx[np.argsort(-peak[idx], kind="stable")][:params.local_max_seeds].tolist()
-    cands: list[BlobCandidate] = []
+        big = np.flatnonzero(st[1:, 4] > max_area) + 1  # recorded, not examined
+    else:
+        big = np.zeros(0, np.int64)
+    nan = float("nan")
+    cands: list[BlobCandidate] = [
+        BlobCandidate(np.array([st[i, 0] + ox, st[i, 1] + oy, st[i, 0] + st[i, 2] + ox, st[i, 1] + st[i, 3] + oy], float),
+                      int(st[i, 4]), nan, nan, nan, nan, 0, 0.0, (REJECT_AREA_LARGE,), nan, nan, nan) for i in big]
+    cells = static.static_cells() if static is not None else None
+    sc = static.params.stride_px if static is not None else 1
+    pending: list[tuple[np.ndarray, int, float, float, float, float, list[str], float, float, float]] = []
     acc: list[tuple[np.ndarray, float]] = []
     nan = float("nan")
-    mx = params.box_margin_px[0] * W / 320.0
-    my = params.box_margin_px[1] * H / 256.0
+    mx, my = (float(v) for v in params.box_margin_px)
     for i in order:
         x, y, w, h = (int(v) for v in st[i, :4])
         m = max(w, h) // 2 + 4
@@ -995,6 +1032,16 @@ def _detect_local(img: np.ndarray, roi: np.ndarray, params: ThermalParams,
             reasons.append(REJECT_ASPECT)
         if box[0] < e or box[1] < e or box[2] > W - e or box[3] > H - e:
             reasons.append(REJECT_BORDER)
+        static_fraction = 0.0
+        if cells is not None:
+            gx0, gy0 = int(box[0]), int(box[1])
+            jx0, iy0 = -(-gx0 // sc), -(-gy0 // sc)
+            sb = blob[iy0 * sc - gy0::sc, jx0 * sc - gx0::sc]
+            if sb.any():
+                cs = cells[iy0:iy0 + sb.shape[0], jx0:jx0 + sb.shape[1]]
+                static_fraction = float((cs & sb[:cs.shape[0], :cs.shape[1]]).sum()) / int(sb.sum())
+            if static_fraction > params.max_static_fraction:
+                reasons.append(REJECT_STATIC)
         background_fraction = 0.0
         if bg_fit is not None and not reasons:
             gx0, gy0 = int(box[0]), int(box[1])
@@ -1005,17 +1052,36 @@ def _detect_local(img: np.ndarray, roi: np.ndarray, params: ThermalParams,
                     box = part  # a target in front of a fixture: keep the part that is new
                 else:
                     reasons.append(REJECT_BACKGROUND)
+        pending.append((box, area, float(area / float(bw * bh)), aspect, contrast, noise, reasons, core,
+                        static_fraction, background_fraction))
+    # Seeds that grew into one blob: keep the first (strongest) of overlapping boxes.
+    kept: list[int] = []
+    for k, pb in enumerate(pending):
+        b = pb[0]
+        if not any(b[0] < pending[q][0][2] and pending[q][0][0] < b[2] and b[1] < pending[q][0][3]
+                   and pending[q][0][1] < b[3] for q in kept):
+            kept.append(k)
+    pending = [pending[k] for k in kept]
+    rows = _text_row_counts(np.array([pb[0] for pb in pending], np.float64).reshape(-1, 4), params.text_max_height_px)
+    acc_b: list[np.ndarray] = []
+    acc_s: list[float] = []
+    for (box, area, fill, aspect, contrast, noise, reasons, core, sfr, bfr), row in zip(pending, rows):
+        if row >= params.text_row_min:
+            reasons.append(REJECT_TEXT_ROW)
         score = 0.0
         if not reasons:
             clean = 1.0 - 0.5 * min(noise / max(contrast, 1.0) / params.local_max_ring_noise, 1.0)
-            score = float(np.clip(contrast / 100.0, 0.05, 1.0) * clean * (0.6 + 0.4 * min(area / 30.0, 1.0)))
-            if not any(box[0] < q[2] and q[0] < box[2] and box[1] < q[3] and q[1] < box[3] for q, _ in acc):
-                acc.append((box, score))  # seeds that grew into one blob: one box
-        cands.append(BlobCandidate(box, area, area / float(bw * bh), aspect, contrast, nan, 0, score, tuple(reasons),
-                                   core, 0.0, background_fraction))
-    if acc:
-        boxes = np.array([b for b, _ in acc]) + np.array([-mx / 2, -my / 2, mx / 2, my / 2])
-        scores = np.array([s_ for _, s_ in acc])
+            base = float(np.clip(contrast / 100.0, 0.05, 1.0) * clean * (0.6 + 0.4 * min(area / 30.0, 1.0)))
+            score = base * (1.0 - params.core_weight + params.core_weight * core)
+            acc_b.append(box)
+            acc_s.append(score)
+        cands.append(BlobCandidate(box, area, fill, aspect, contrast, nan, int(row), score, tuple(reasons), core, sfr,
+                                   bfr))
+    if acc_b:
+        boxes, scores = np.array(acc_b), np.array(acc_s)
+        if params.merge_gap > 0 and len(boxes) > 1:
+            boxes, scores = merge_near_boxes(boxes, scores, gap=params.merge_gap, min_gap_px=params.closing_px)
+        boxes = boxes + np.array([-mx / 2, -my / 2, mx / 2, my / 2])
         o = np.argsort(-scores, kind="stable")
         boxes, scores = boxes[o], scores[o]
     else:

@@ -1,0 +1,130 @@
+"""Thermal detection on real clips held out of tuning, and the detector's throughput.
+
+Real data: the Svanström thermal clips (320 x 256, outdoors, moving camera) of
+``../shared/data/svanstrom-train`` split by clip (:mod:`uav_replay.app.clips`): figures on
+``Split.HELD_OUT`` first (never tuned on), then ``Split.TRAIN`` (what the clip configuration was
+tuned on). Each clip runs through :class:`ThermalTracker` frame by frame (search window around the
+track, whole frame on a miss, background model), as ``run`` does; a labelled frame is a hit when
+the confirmed track's box has IoU >= 0.3 with the label. On the negative clips (bird, airplane,
+helicopter) the figure is the share of frames with a box. Two configurations, same loop: the
+paper's global Yen threshold (``ThermalParams()``, the rig's default) and :func:`clip_params`.
+
+Throughput: detector calls per second, full frame and in a track window, on 640 x 512 frames
+(the rig's; the clip frames upscaled 2x) and on the 320 x 256 clip frames; best of 5 passes.
+
+Usage: ``nice -n 10 python benchmarks/bench_thermal_heldout.py [--data DIR] [--train-every N]``;
+writes ``benchmarks/results/thermal_heldout.json``. Goals (issue 18): held-out drone clips >= 85 %
+of labelled frames at IoU >= 0.3; negatives <= 5 % of frames boxed; detector >= 300 fps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from uav_replay.app.clips import Split, iter_clip, list_clips
+from uav_replay.geometry import box_iou_xyxy
+from uav_replay.pipeline.thermal import ThermalParams, clip_params, detect_thermal, roi_around_box
+from uav_replay.pipeline.thermal_track import ThermalTracker
+
+DT_S = 1 / 30  # the clips are 30 fps
+IOU_HIT = 0.3
+
+
+def score_clip(clip, params: ThermalParams) -> dict:
+    """One clip through the tracker: labelled frames, hits (IoU >= 0.3), frames boxed."""
+    tracker = ThermalTracker(params=params)
+    frames = labelled = hits = boxed = 0
+    for f in iter_clip(clip):
+        box = tracker.step(f.image, dt_s=DT_S).track.box_xyxy_px
+        frames += 1
+        boxed += box is not None
+        truth = f.drone_boxes_xyxy_px
+        if len(truth):
+            labelled += 1
+            hits += box is not None and float(box_iou_xyxy(box, truth).max()) >= IOU_HIT
+    return {"clip": clip.name, "frames": frames, "labelled": labelled, "hits": hits, "boxed": boxed}
+
+
+def score_split(clips, params: ThermalParams) -> dict:
+    per = [score_clip(c, params) for c in clips]
+    drones = [p for p, c in zip(per, clips) if not c.negative]
+    negs = [p for p, c in zip(per, clips) if c.negative]
+    lab = sum(p["labelled"] for p in drones)
+    nf = sum(p["frames"] for p in negs)
+    return {"drone_clips": len(drones), "labelled_frames": lab,
+            "hit_rate_iou_0_3": round(sum(p["hits"] for p in drones) / lab, 4) if lab else None,
+            "negative_clips": len(negs), "negative_frames": nf,
+            "negative_boxed_rate": round(sum(p["boxed"] for p in negs) / nf, 4) if nf else None,
+            "per_clip": {p["clip"]: (round(p["hits"] / p["labelled"], 3) if p["labelled"] else
+                                     round(p["boxed"] / max(p["frames"], 1), 3)) for p in per}}
+
+
+def _fps(fn, frames, repeat: int = 5) -> float:
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for f in frames:
+            fn(f)
+        best = min(best, time.perf_counter() - t0)
+    return len(frames) / best
+
+
+def throughput(clip, params: ThermalParams) -> dict:
+    """Detector calls per second on the clip's first labelled frames, at 320 x 256 and upscaled to 640 x 512."""
+    frames, boxes = [], []
+    for f in iter_clip(clip, labelled_only=True):
+        frames.append(np.ascontiguousarray(f.image[..., 0]))
+        boxes.append(f.drone_boxes_xyxy_px[0])
+        if len(frames) == 60:
+            break
+    out = {}
+    for scale in (1, 2):
+        fr = [cv2.resize(f, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR) if scale > 1 else f for f in frames]
+        rois = [roi_around_box(b * scale, f.shape) for b, f in zip(boxes, fr)]
+        key = f"{fr[0].shape[1]}x{fr[0].shape[0]}"
+        out[f"fps_full_frame_{key}"] = round(_fps(lambda f: detect_thermal(f, params=params), fr), 1)
+        it = iter(range(10 ** 9))
+        out[f"fps_track_roi_{key}"] = round(_fps(lambda f: detect_thermal(
+            f, params=params, roi_xyxy=rois[next(it) % len(rois)]), fr), 1)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--data", default=str(Path(__file__).resolve().parents[1].parent / "shared" / "data"
+                                          / "svanstrom-train"), help="the clips (default: ../shared/data/svanstrom-train)")
+    ap.add_argument("--train-every", type=int, default=1, help="score every N-th training clip (1: all)")
+    args = ap.parse_args()
+    configs = {"yen_paper": ThermalParams(), "clip_local": clip_params()}
+    held = list_clips(args.data, "thermal", split=Split.HELD_OUT)
+    train = list_clips(args.data, "thermal", split=Split.TRAIN)[::args.train_every]
+    t0 = time.perf_counter()
+    res: dict = {"data": args.data, "iou_hit": IOU_HIT, "held_out": {}, "train": {}}
+    for name, p in configs.items():
+        res["held_out"][name] = score_split(held, p)
+        print(name, "held out", {k: v for k, v in res["held_out"][name].items() if k != "per_clip"}, flush=True)
+    for name, p in configs.items():
+        res["train"][name] = score_split(train, p)
+        print(name, "train", {k: v for k, v in res["train"][name].items() if k != "per_clip"}, flush=True)
+    probe = next(c for c in held if not c.negative)
+    res["throughput"] = {name: throughput(probe, p) for name, p in configs.items()}
+    res["goals"] = {"held_out_hit_rate": 0.85, "negative_boxed_rate_max": 0.05, "fps": 300}
+    res["wall_s"] = round(time.perf_counter() - t0, 1)
+    res.update({"loadavg": list(os.getloadavg()), "cpu_count": os.cpu_count(), "python": platform.python_version(),
+                "cv2": cv2.__version__})
+    out = Path(__file__).resolve().parent / "results" / "thermal_heldout.json"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(json.dumps(res, indent=2) + "\n")
+    print(json.dumps(res["throughput"], indent=2))
+
+
+if __name__ == "__main__":
+    main()
