@@ -5,6 +5,20 @@ in a window around the track's prediction (:func:`roi_around_box`), the whole fr
 window holds nothing, step the :class:`BoxTracker`, then let the :class:`ThermalBackground` learn
 the frame outside the confirmed track. It needs no recording, so clips of real video (the
 Svanström clips, ``benchmarks/bench_thermal_heldout.py``) and tests run the same loop.
+
+Warm fixtures (:class:`FixtureCue`). A lamp, radiator or window hotter than the drone passes every
+single-frame test, and once the track holds it the background model never learns it (it never
+learns under the confirmed track, so that a hovering drone stays foreground). The cue that
+separates them is persistence *with* the lack of a hot core: a track that has not moved since its
+birth for ``still_s`` and whose blob is a uniform plate (median ``core`` under ``max_core``: a
+drone's motors make a hot core on a cooler body, about 0.5 on the real clips, 0.47 in the
+simulator) is a fixture. Its box becomes a fixture zone for the rest of the stream: detections
+matching it (IoU >= ``zone_iou``) are withheld from the tracker, so the track dies and the next
+birth can be the drone, and the background learns under it. Why not the other cues: motion alone
+would take a drone standing still before take-off (or hovering from the first frame) for a
+fixture; agreement with the lidar or the RGB track needs those streams, which the thermal stage
+alone (clips, night flights with the lidar out of plane) does not have. A drone flying in front of
+the fixture changes the blob's box (IoU under ``zone_iou``) and is not withheld.
 """
 
 from __future__ import annotations
@@ -13,17 +27,101 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from uav_replay.geometry import box_iou_xyxy
 from uav_replay.pipeline.thermal import (BackgroundParams, ThermalBackground, ThermalParams, ThermalResult,
                                          detect_thermal, roi_around_box)
 from uav_replay.pipeline.track import BoxTracker, TrackerInput, TrackerOutput, TrackerParams
 
 
 @dataclass(frozen=True, slots=True)
+class FixtureParams:
+    """Tuning of :class:`FixtureCue`.
+
+    :param still_s: a track not moving for this long since its birth can be a fixture (s).
+    :param still_px: ... "not moving": its centre stayed within ``max(still_px, still_frac * size)``
+        of where it was born (px; ``size`` the box's smaller side).
+    :param max_core: ... and the median hot-core measure of its detections is below this.
+    :param zone_iou: detections with at least this IoU with a fixture zone are withheld.
+    """
+
+    still_s: float = 1.5
+    still_px: float = 3.0
+    still_frac: float = 0.25
+    max_core: float = 0.25
+    zone_iou: float = 0.6
+
+    def __post_init__(self) -> None:
+        if not (self.still_s > 0 and self.still_px >= 0 and 0 <= self.max_core <= 1 and 0 < self.zone_iou <= 1):
+            raise ValueError(f"expected still_s > 0, still_px >= 0, max_core in [0, 1], zone_iou in (0, 1], found "
+                             f"{self.still_s}, {self.still_px}, {self.max_core}, {self.zone_iou}")
+
+
+class FixtureCue:
+    """Learns warm fixtures from the track (module docstring). Per frame: :meth:`withhold`, then
+    step the tracker with the kept detections, then :meth:`update` with its output."""
+
+    def __init__(self, params: FixtureParams = FixtureParams()) -> None:
+        self.params = params
+        self.zones: list[np.ndarray] = []  # (4,) boxes px, for the rest of the stream
+        self._id: int | None = None
+        self._birth_xy = np.zeros(2)
+        self._age_s = 0.0
+        self._moved = False
+        self._cores: list[float] = []
+
+    def withhold(self, boxes_xyxy_px: np.ndarray) -> np.ndarray:
+        """``(N,)`` bool: detections that match a fixture zone."""
+        b = np.asarray(boxes_xyxy_px, np.float64).reshape(-1, 4)
+        if not self.zones or not len(b):
+            return np.zeros(len(b), bool)
+        return box_iou_xyxy(b, np.asarray(self.zones)).max(axis=1) >= self.params.zone_iou
+
+    def update(self, track: TrackerOutput, detection: ThermalResult, box_xyxy_px: np.ndarray | None, *,
+               dt_s: float) -> bool:
+        """Account for one step; True when the track was just found to hold a fixture.
+
+        :param box_xyxy_px: the detection the tracker used (None when it used none).
+        """
+        p = self.params
+        if track.track_id is None:
+            self._id = None
+            return False
+        box = track.box_xyxy_px if track.box_xyxy_px is not None else box_xyxy_px  # tentative: the detection
+        if box is None:
+            return False
+        xy = np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2])
+        if track.track_id != self._id:
+            self._id, self._birth_xy, self._age_s, self._moved, self._cores = track.track_id, xy, 0.0, False, []
+        else:
+            self._age_s += float(dt_s)
+        size = min(box[2] - box[0], box[3] - box[1])
+        if np.hypot(*(xy - self._birth_xy)) > max(p.still_px, p.still_frac * size):
+            self._moved = True
+        if box_xyxy_px is not None:
+            acc = [c for c in detection.candidates if c.accepted and np.isfinite(c.core)]
+            if acc:
+                iou = box_iou_xyxy(np.asarray(box_xyxy_px, float), np.array([c.box_xyxy_px for c in acc]))[0]
+                self._cores.append(float(acc[int(np.argmax(iou))].core))
+        if (not self._moved and self._age_s >= p.still_s and self._cores
+                and float(np.median(self._cores)) < p.max_core):
+            self.zones.append(np.asarray(box, np.float64).copy())
+            self._moved = True  # one zone per track
+            return True
+        return False
+
+
+@dataclass(frozen=True, slots=True)
 class ThermalTrackStep:
-    """One frame: the detector's result and the tracker's output (``track.box_xyxy_px`` is the box)."""
+    """One frame: the detector's result and the tracker's output (``track.box_xyxy_px`` is the box).
+
+    :param withheld: ``(N,)`` bool, detections withheld as a known fixture (:class:`FixtureCue`).
+    :param fixture_found: this step found the track to hold a fixture.
+    """
 
     detection: ThermalResult
     track: TrackerOutput
+    withheld: np.ndarray
+    fixture_found: bool
 
 
 class ThermalTracker:
@@ -31,12 +129,15 @@ class ThermalTracker:
 
     :param params: detector tuning. :param tracker: tracker tuning (the runner's thermal default).
     :param background: background model tuning, or None for no background rejection.
+    :param fixtures: the warm-fixture cue's tuning, or None for no cue.
     """
 
     def __init__(self, *, params: ThermalParams = ThermalParams(),
                  tracker: TrackerParams = TrackerParams(birth_hits=2, max_misses=5),
-                 background: BackgroundParams | None = BackgroundParams()) -> None:
+                 background: BackgroundParams | None = BackgroundParams(),
+                 fixtures: FixtureParams | None = FixtureParams()) -> None:
         self.params = params
+        self.fixtures = FixtureCue(fixtures) if fixtures is not None else None
         self.tracker = BoxTracker(tracker)
         self._bg_params = background
         self.background: ThermalBackground | None = None
@@ -54,10 +155,18 @@ class ThermalTracker:
         det = detect_thermal(img, params=self.params, roi_xyxy=roi, background=self.background)
         if roi is not None and det.box_xyxy_px is None:  # lost in the window: search everything
             det = detect_thermal(img, params=self.params, background=self.background)
-        out = self.tracker.step(TrackerInput(dt_s, det.boxes_xyxy_px, det.scores))
+        withheld = self.fixtures.withhold(det.boxes_xyxy_px) if self.fixtures is not None else np.zeros(
+            len(det.boxes_xyxy_px), bool)
+        boxes, scores = det.boxes_xyxy_px[~withheld], det.scores[~withheld]
+        out = self.tracker.step(TrackerInput(dt_s, boxes, scores))
+        found = False
+        if self.fixtures is not None:
+            used = boxes[out.chosen_index] if out.chosen_index >= 0 else None
+            found = self.fixtures.update(out, det, used, dt_s=dt_s)
         if self.background is not None:  # never learn the confirmed track (a hovering drone stays foreground)
-            keep = [b for b in (out.box_xyxy_px, out.predicted_box_xyxy_px if out.confirmed else None) if b is not None]
+            keep = [b for b in (out.box_xyxy_px, out.predicted_box_xyxy_px if out.confirmed else None)
+                    if b is not None and not (found or (self.fixtures is not None and self.fixtures.withhold(b)[0]))]
             self.background.observe(img, dt_s=0.0 if self._first else dt_s,
                                     exclude_xyxy_px=np.asarray(keep, float).reshape(-1, 4), fit=det.background_fit)
         self._first = False
-        return ThermalTrackStep(det, out)
+        return ThermalTrackStep(det, out, withheld, found)
