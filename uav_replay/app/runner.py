@@ -33,6 +33,7 @@ from uav_replay.pipeline.localize import (DroneSize, FusionFilter, FusionMeasure
 from uav_replay.pipeline.modality import ModalityDecision, ModalityParams, ModalitySwitch
 from uav_replay.pipeline.thermal import (BackgroundParams, StaticHeatModel, StaticHeatParams, ThermalBackground,
                                          ThermalParams, detect_thermal, roi_around_box)
+from uav_replay.pipeline.thermal_track import FixtureCue, FixtureParams, track_exclusions
 from uav_replay.pipeline.track import BoxTracker, TrackerInput, TrackerParams
 from uav_replay.replay.clock import ClockModel, TimeMode, estimate_clock
 from uav_replay.replay.prefetch import prefetch
@@ -95,6 +96,8 @@ class RunParams:
     # thresholded static-heat model, which learns a hovering drone and misses AGC-hidden fixtures.
     thermal_static: StaticHeatParams | None = None  # None: no static-heat rejection
     thermal_background: BackgroundParams | None = BackgroundParams()  # None: no background rejection
+    # A still track on a blob without a hot core is a warm fixture (pipeline/thermal_track.py).
+    thermal_fixtures: FixtureParams | None = FixtureParams()  # None: no warm-fixture cue
     tracker_rgb: TrackerParams = TrackerParams(birth_hits=1, max_misses=6)
     tracker_thermal: TrackerParams = TrackerParams(birth_hits=2, max_misses=5)
     lidar: LidarParams = LidarParams()
@@ -176,6 +179,7 @@ class Runner:
         self._decision: ModalityDecision | None = None
         self.static_heat: StaticHeatModel | None = None  # created at the first thermal frame
         self.thermal_background: ThermalBackground | None = None  # likewise
+        self.fixture_cue = FixtureCue(params.thermal_fixtures) if params.thermal_fixtures is not None else None
         self.t0_ns: int | None = None
         self.sync_stats = None
         self.skipped: list[str] = []
@@ -419,15 +423,19 @@ class Runner:
                 out.candidates_xyxy_px, out.candidate_scores = res.candidates_xyxy_px, res.candidate_scores
                 boxes, scores = res.boxes_xyxy_px, res.scores
             t0 = time.perf_counter()
+            cue = self.fixture_cue if b.camera == "thermal" else None
+            if cue is not None:  # a known warm fixture's detection is not for the tracker
+                scores = cue.gate_scores(boxes, scores)
             out.track = tracker.step(TrackerInput(dt_s, np.asarray(boxes, float).reshape(-1, 4),
                                                   np.asarray(scores, float).reshape(-1)))
+            if cue is not None:
+                cue.update(out.track, out.thermal, boxes, dt_s=dt_s)
             self._time(f"track_{b.camera}", t0, out)
             if b.camera == "thermal" and self.thermal_background is not None:
                 # After tracking: never learn the confirmed track (a hovering drone stays foreground).
                 t0 = time.perf_counter()
-                keep = [bx for bx in (out.track.box_xyxy_px, out.track.predicted_box_xyxy_px if out.track.confirmed
-                                      else None) if bx is not None]
-                self.thermal_background.observe(img, dt_s=dt_s, exclude_xyxy_px=np.asarray(keep, float).reshape(-1, 4),
+                keep = track_exclusions(out.track, self.fixture_cue)
+                self.thermal_background.observe(img, dt_s=dt_s, exclude_xyxy_px=keep,
                                                 fit=out.thermal.background_fit)
                 dt_bg = time.perf_counter() - t0  # part of the detector's cost (same call count)
                 self.stage_s["detect_thermal"][1] += dt_bg

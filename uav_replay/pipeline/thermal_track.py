@@ -57,8 +57,9 @@ class FixtureParams:
 
 
 class FixtureCue:
-    """Learns warm fixtures from the track (module docstring). Per frame: :meth:`withhold`, then
-    step the tracker with the kept detections, then :meth:`update` with its output."""
+    """Learns warm fixtures from the track (module docstring). Per frame: :meth:`gate_scores` on
+    the detections, step the tracker with them, :meth:`update` with its output, and let the
+    background learn outside :func:`track_exclusions`."""
 
     def __init__(self, params: FixtureParams = FixtureParams()) -> None:
         self.params = params
@@ -76,13 +77,21 @@ class FixtureCue:
             return np.zeros(len(b), bool)
         return box_iou_xyxy(b, np.asarray(self.zones)).max(axis=1) >= self.params.zone_iou
 
-    def update(self, track: TrackerOutput, detection: ThermalResult, box_xyxy_px: np.ndarray | None, *,
+    def gate_scores(self, boxes_xyxy_px: np.ndarray, scores: np.ndarray) -> np.ndarray:
+        """``(N,)`` scores with the withheld detections' set to -1: below any ``TrackerParams.min_score``
+        >= 0, so the tracker ignores them and the detections keep their indices."""
+        return np.where(self.withhold(boxes_xyxy_px), -1.0, np.asarray(scores, np.float64).reshape(-1))
+
+    def update(self, track: TrackerOutput, detection: ThermalResult, boxes_xyxy_px: np.ndarray, *,
                dt_s: float) -> bool:
         """Account for one step; True when the track was just found to hold a fixture.
 
-        :param box_xyxy_px: the detection the tracker used (None when it used none).
+        :param boxes_xyxy_px: ``(N, 4)`` the detections the tracker was given (``track.chosen_index``
+            indexes them).
         """
         p = self.params
+        b = np.asarray(boxes_xyxy_px, np.float64).reshape(-1, 4)
+        box_xyxy_px = b[track.chosen_index] if track.chosen_index >= 0 else None
         if track.track_id is None:
             self._id = None
             return False
@@ -108,6 +117,14 @@ class FixtureCue:
             self._moved = True  # one zone per track
             return True
         return False
+
+
+def track_exclusions(track: TrackerOutput, cue: FixtureCue | None = None) -> np.ndarray:
+    """``(K, 4)`` boxes the background must not learn: the confirmed track's box and prediction,
+    unless they lie on one of ``cue``'s fixture zones (then learning them is the point)."""
+    keep = [b for b in (track.box_xyxy_px, track.predicted_box_xyxy_px if track.confirmed else None)
+            if b is not None and (cue is None or not cue.withhold(b)[0])]
+    return np.asarray(keep, np.float64).reshape(-1, 4)
 
 
 @dataclass(frozen=True, slots=True)
@@ -155,18 +172,12 @@ class ThermalTracker:
         det = detect_thermal(img, params=self.params, roi_xyxy=roi, background=self.background)
         if roi is not None and det.box_xyxy_px is None:  # lost in the window: search everything
             det = detect_thermal(img, params=self.params, background=self.background)
-        withheld = self.fixtures.withhold(det.boxes_xyxy_px) if self.fixtures is not None else np.zeros(
-            len(det.boxes_xyxy_px), bool)
-        boxes, scores = det.boxes_xyxy_px[~withheld], det.scores[~withheld]
-        out = self.tracker.step(TrackerInput(dt_s, boxes, scores))
-        found = False
-        if self.fixtures is not None:
-            used = boxes[out.chosen_index] if out.chosen_index >= 0 else None
-            found = self.fixtures.update(out, det, used, dt_s=dt_s)
+        cue = self.fixtures
+        scores = cue.gate_scores(det.boxes_xyxy_px, det.scores) if cue is not None else det.scores
+        out = self.tracker.step(TrackerInput(dt_s, det.boxes_xyxy_px, scores))
+        found = cue.update(out, det, det.boxes_xyxy_px, dt_s=dt_s) if cue is not None else False
         if self.background is not None:  # never learn the confirmed track (a hovering drone stays foreground)
-            keep = [b for b in (out.box_xyxy_px, out.predicted_box_xyxy_px if out.confirmed else None)
-                    if b is not None and not (found or (self.fixtures is not None and self.fixtures.withhold(b)[0]))]
-            self.background.observe(img, dt_s=0.0 if self._first else dt_s,
-                                    exclude_xyxy_px=np.asarray(keep, float).reshape(-1, 4), fit=det.background_fit)
+            self.background.observe(img, dt_s=0.0 if self._first else dt_s, exclude_xyxy_px=track_exclusions(out, cue),
+                                    fit=det.background_fit)
         self._first = False
-        return ThermalTrackStep(det, out, withheld, found)
+        return ThermalTrackStep(det, out, scores < 0, found)
