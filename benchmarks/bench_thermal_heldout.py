@@ -4,7 +4,8 @@ Real data: the Svanström thermal clips (320 x 256, outdoors, moving camera) of
 ``../shared/data/svanstrom-train`` split by clip (:mod:`uav_replay.app.clips`): figures on
 ``Split.HELD_OUT`` first (never tuned on), then ``Split.TRAIN`` (what the clip configuration was
 tuned on). Each clip runs through :class:`ThermalTracker` frame by frame (search window around the
-track, whole frame on a miss, background model), as ``run`` does; a labelled frame is a hit when
+track, whole frame on a miss, background model, warm-fixture cue), as ``run`` does
+(:func:`uav_replay.app.clip_eval.score_clip`); a labelled frame is a hit when
 the confirmed track's box has IoU >= 0.3 with the label. On the negative clips (bird, airplane,
 helicopter) the figure is the share of frames with a box. Two configurations, same loop: the
 paper's global Yen threshold (``ThermalParams()``, the rig's default) and :func:`clip_params`.
@@ -29,42 +30,26 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from uav_replay.app.clip_eval import score_clip
 from uav_replay.app.clips import Split, iter_clip, list_clips
-from uav_replay.geometry import box_iou_xyxy
 from uav_replay.pipeline.thermal import ThermalParams, clip_params, detect_thermal, roi_around_box
-from uav_replay.pipeline.thermal_track import ThermalTracker
 
-DT_S = 1 / 30  # the clips are 30 fps
 IOU_HIT = 0.3
 
 
-def score_clip(clip, params: ThermalParams) -> dict:
-    """One clip through the tracker: labelled frames, hits (IoU >= 0.3), frames boxed."""
-    tracker = ThermalTracker(params=params)
-    frames = labelled = hits = boxed = 0
-    for f in iter_clip(clip):
-        box = tracker.step(f.image, dt_s=DT_S).track.box_xyxy_px
-        frames += 1
-        boxed += box is not None
-        truth = f.drone_boxes_xyxy_px
-        if len(truth):
-            labelled += 1
-            hits += box is not None and float(box_iou_xyxy(box, truth).max()) >= IOU_HIT
-    return {"clip": clip.name, "frames": frames, "labelled": labelled, "hits": hits, "boxed": boxed}
-
-
 def score_split(clips, params: ThermalParams) -> dict:
-    per = [score_clip(c, params) for c in clips]
-    drones = [p for p, c in zip(per, clips) if not c.negative]
-    negs = [p for p, c in zip(per, clips) if c.negative]
-    lab = sum(p["labelled"] for p in drones)
-    nf = sum(p["frames"] for p in negs)
+    """Hit rate over the drone clips' labelled frames, boxed rate over the negatives' frames, per clip."""
+    per = [score_clip(c, params, iou_hit=IOU_HIT) for c in clips]
+    drones = [p for p in per if not p.negative]
+    negs = [p for p in per if p.negative]
+    lab = sum(p.labelled for p in drones)
+    nf = sum(p.frames for p in negs)
     return {"drone_clips": len(drones), "labelled_frames": lab,
-            "hit_rate_iou_0_3": round(sum(p["hits"] for p in drones) / lab, 4) if lab else None,
+            "hit_rate_iou_0_3": round(sum(p.hits for p in drones) / lab, 4) if lab else None,
             "negative_clips": len(negs), "negative_frames": nf,
-            "negative_boxed_rate": round(sum(p["boxed"] for p in negs) / nf, 4) if nf else None,
-            "per_clip": {p["clip"]: (round(p["hits"] / p["labelled"], 3) if p["labelled"] else
-                                     round(p["boxed"] / max(p["frames"], 1), 3)) for p in per}}
+            "negative_boxed_rate": round(sum(p.boxed for p in negs) / nf, 4) if nf else None,
+            "per_clip": {p.clip: round(p.boxed / max(p.frames, 1), 3) if p.negative else
+                         round(p.hits / max(p.labelled, 1), 3) for p in per}}
 
 
 def _fps(fn, frames, repeat: int = 5) -> float:
