@@ -13,7 +13,12 @@ paper's global Yen threshold (``ThermalParams()``, the rig's default) and :func:
 Throughput: detector calls per second, full frame and in a track window, on 640 x 512 frames
 (the rig's; the clip frames upscaled 2x) and on the 320 x 256 clip frames; best of 5 passes.
 
-Usage: ``nice -n 10 python benchmarks/bench_thermal_heldout.py [--data DIR] [--train-every N]``;
+Simulator families (``--sim DIR``): the default hall and ``recordings/warm_fixtures.toml`` (a lamp
+hotter than the drone, motors as separate hot spots), seeds none of the detector was tuned on,
+through ``run``'s thermal path (:func:`sim_families`).
+
+Usage: ``nice -n 10 python benchmarks/bench_thermal_heldout.py [--data DIR] [--train-every N]
+[--sim DIR --sim-seeds 21,22 --sim-duration 12]``;
 writes ``benchmarks/results/thermal_heldout.json``. Goals (issue 18): held-out drone clips >= 85 %
 of labelled frames at IoU >= 0.3; negatives <= 5 % of frames boxed; detector >= 300 fps.
 """
@@ -34,6 +39,8 @@ from uav_replay.app.clip_eval import score_clip
 from uav_replay.app.clips import Split, iter_clip, list_clips
 from uav_replay.pipeline.thermal import ThermalParams, clip_params, detect_thermal, roi_around_box
 
+from bench_thermal import _fps  # noqa: E402  (run as a script: benchmarks/ is on sys.path)
+
 IOU_HIT = 0.3
 
 
@@ -52,16 +59,6 @@ def score_split(clips, params: ThermalParams) -> dict:
                          round(p.hits / max(p.labelled, 1), 3) for p in per}}
 
 
-def _fps(fn, frames, repeat: int = 5) -> float:
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        for f in frames:
-            fn(f)
-        best = min(best, time.perf_counter() - t0)
-    return len(frames) / best
-
-
 def throughput(clip, params: ThermalParams) -> dict:
     """Detector calls per second on the clip's first labelled frames, at 320 x 256 and upscaled to 640 x 512."""
     frames, boxes = [], []
@@ -75,11 +72,50 @@ def throughput(clip, params: ThermalParams) -> dict:
         fr = [cv2.resize(f, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR) if scale > 1 else f for f in frames]
         rois = [roi_around_box(b * scale, f.shape) for b, f in zip(boxes, fr)]
         key = f"{fr[0].shape[1]}x{fr[0].shape[0]}"
-        out[f"fps_full_frame_{key}"] = round(_fps(lambda f: detect_thermal(f, params=params), fr), 1)
+        out[f"fps_full_frame_{key}"] = round(_fps(lambda f: detect_thermal(f, params=params), fr, 5), 1)
         it = iter(range(10 ** 9))
         out[f"fps_track_roi_{key}"] = round(_fps(lambda f: detect_thermal(
-            f, params=params, roi_xyxy=rois[next(it) % len(rois)]), fr), 1)
+            f, params=params, roi_xyxy=rois[next(it) % len(rois)]), fr, 5), 1)
     return out
+
+
+SIM_FAMILIES = {"default": None, "warm_fixtures": "recordings/warm_fixtures.toml"}
+
+
+def sim_families(out_dir: Path, *, seeds: tuple[int, ...], duration_s: float) -> dict:
+    """Simulated recordings per family and seed, through ``run``'s thermal path with each method.
+
+    A frame is correct when the confirmed track's box has IoU >= 0.5 with the thermal truth box
+    (the paper's criterion, as ``report.json``'s correct rate); frames without a truth box are not
+    counted. The recordings are written once into ``out_dir`` and reused.
+    """
+    from uav_replay.app.runner import Runner, RunParams
+    from uav_replay.app.simulate import load_scenario, simulate_to_file
+    from uav_replay.geometry import box_iou_xyxy
+    from uav_replay.replay.source import open_source
+
+    root = Path(__file__).resolve().parents[1]
+    res: dict = {}
+    for fam, cfg in SIM_FAMILIES.items():
+        for seed in seeds:
+            path = out_dir / f"{fam}_{seed}_{duration_s:g}s.mcap"
+            if not path.exists():
+                simulate_to_file(path, load_scenario("default", root / cfg if cfg else None), seed=seed,
+                                 duration_s=duration_s)
+            for name, method in (("yen_paper", "yen"), ("local", "local")):
+                runner = Runner(open_source(path), params=RunParams(cameras=("thermal",),
+                                                                    thermal=ThermalParams(method=method)))
+                n = ok = 0
+                for fr in runner.frames_iter():
+                    if fr.camera != "thermal" or fr.truth_xyxy_px is None:
+                        continue
+                    n += 1
+                    box = fr.track.box_xyxy_px if fr.track is not None else None
+                    ok += box is not None and float(box_iou_xyxy(box, fr.truth_xyxy_px)[0, 0]) >= 0.5
+                res.setdefault(fam, {}).setdefault(name, {})[str(seed)] = {
+                    "truth_frames": n, "correct": ok, "correct_rate": round(ok / n, 4) if n else None}
+                print(fam, seed, name, res[fam][name][str(seed)], flush=True)
+    return res
 
 
 def main() -> None:
@@ -87,6 +123,10 @@ def main() -> None:
     ap.add_argument("--data", default=str(Path(__file__).resolve().parents[1].parent / "shared" / "data"
                                           / "svanstrom-train"), help="the clips (default: ../shared/data/svanstrom-train)")
     ap.add_argument("--train-every", type=int, default=1, help="score every N-th training clip (1: all)")
+    ap.add_argument("--sim", type=Path, default=None, metavar="DIR",
+                    help="also the simulator families (recordings written to / reused from DIR)")
+    ap.add_argument("--sim-seeds", default="21", help="comma-separated seeds (none was tuned on)")
+    ap.add_argument("--sim-duration", type=float, default=12.0, help="seconds per simulated recording")
     args = ap.parse_args()
     configs = {"yen_paper": ThermalParams(), "clip_local": clip_params()}
     held = list_clips(args.data, "thermal", split=Split.HELD_OUT)
@@ -101,6 +141,10 @@ def main() -> None:
         print(name, "train", {k: v for k, v in res["train"][name].items() if k != "per_clip"}, flush=True)
     probe = next(c for c in held if not c.negative)
     res["throughput"] = {name: throughput(probe, p) for name, p in configs.items()}
+    if args.sim is not None:
+        args.sim.mkdir(parents=True, exist_ok=True)
+        res["sim_families"] = sim_families(args.sim, seeds=tuple(int(v) for v in args.sim_seeds.split(",")),
+                                           duration_s=args.sim_duration)
     res["goals"] = {"held_out_hit_rate": 0.85, "negative_boxed_rate_max": 0.05, "fps": 300}
     res["wall_s"] = round(time.perf_counter() - t0, 1)
     res.update({"loadavg": list(os.getloadavg()), "cpu_count": os.cpu_count(), "python": platform.python_version(),
