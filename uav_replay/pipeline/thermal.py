@@ -1,4 +1,5 @@
-"""Thermal drone detector: Yen's maximum-correlation threshold, closing, components, validity checks.
+"""Thermal drone detector: Yen's maximum-correlation threshold, closing, components, validity checks;
+or a local-contrast threshold grown from the hot core to the warm body (``method="local"``).
 
 The paper thresholds the 8-bit thermal frame with Yen's method (Yen, Chang & Chang 1995) and
 takes the drone's box from the foreground. Yen always returns a threshold, so on a frame without
@@ -116,11 +117,12 @@ class ThermalParams:
         (and at least ``closing_px``) in both x and y are one target: a close drone's motors and
         body separate under the threshold. Their union box is reported (0 disables).
     :param method: ``"yen"`` (default, the rig's): the paper's global Yen threshold with the checks
-        above (20.7 % of the real training clips' labelled frames at IoU >= 0.3); ``"local"``:
+        above (14.7 % of the held-out real clips' labelled frames at IoU >= 0.3); ``"local"``:
         local-contrast seeds grown from the hot core to the warm body (:func:`_detect_local`;
-        :func:`clip_params`, 94.5 % there). Not yet the rig's default: a close drone larger than
-        the background's median (80 px on 640 x 512) is lost in it, and the rig's tests of fixtures,
-        AGC and hover are the Yen path's.
+        with :func:`clip_params` 90.9 % there; 98-99.7 % correct on the simulated default and
+        warm-fixture halls, where Yen has 99.7 % and 88.5-91.9 %: README, bench_thermal_heldout).
+        Not yet the rig's default: a close drone larger than the background's median (80 px on
+        640 x 512) is lost in it, and its whole-frame search is slower (40 fps at 640 x 512).
         The parameters below are the local method's; the ones above are Yen's, except
         ``max_area_fraction``, ``max_aspect`` and ``max_background_fraction``, which both use.
     :param local_cells: the coarse background is a median on a grid of about this many cells
