@@ -212,21 +212,22 @@ def test_hysteresis_joins_a_far_drones_motors_through_its_body():
 # -- the grey-level background model (AGC-normalised, never learnt under the track) ---------------
 
 def _agc_frame(rng: np.random.Generator, *, drone_xy=None, plate=True, high: float = 1.0,
-               shape=(256, 320)) -> np.ndarray:
+               shape=(256, 320), plate_t: float = 0.42, motor_t: float = 1.0) -> np.ndarray:
     """A scene in relative temperature (0..1) through a camera AGC: grey = 255 (T / high) ** 0.6.
 
-    Background 0.28-0.34 (vertical gradient), a warm plate (0.42) at rows 40-70, cols 240-280;
-    the drone (optional): body 0.55 on 36 x 20 px with hot motors (1.0) at its corners.
+    Background 0.28-0.34 (vertical gradient), a warm plate (``plate_t``) at rows 40-70, cols
+    240-280; the drone (optional): body 0.55 on 36 x 20 px with hot motors (``motor_t``) at its
+    corners (box ``[x, y, x + 36, y + 20]``).
     """
     h, w = shape
     t = np.linspace(0.28, 0.34, h, dtype=np.float32)[:, None] + 0.003 * rng.standard_normal(shape, np.float32)
     if plate:
-        t[40:70, 240:280] = 0.42
+        t[40:70, 240:280] = plate_t
     if drone_xy is not None:
         x, y = drone_xy
         t[y + 3:y + 17, x + 5:x + 31] = 0.55
         for mx, my in ((x, y), (x + 30, y), (x, y + 14), (x + 30, y + 14)):
-            t[my:my + 6, mx:mx + 6] = 1.0
+            t[my:my + 6, mx:mx + 6] = motor_t
     return np.clip(255.0 * np.clip(t / high, 0, 1) ** 0.6, 0, 255).astype(np.uint8)
 
 

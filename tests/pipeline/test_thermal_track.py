@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from tests.pipeline.test_thermal import _agc_frame
 from uav_replay.geometry import box_iou_xyxy
 from uav_replay.pipeline.thermal_track import FixtureCue, FixtureParams, ThermalTracker
 
@@ -11,26 +12,17 @@ DT_S = 1 / 30
 
 def _hall(rng: np.random.Generator, *, drone_xy=None) -> np.ndarray:
     """320 x 256 frame through an AGC whose top is the lamp: a uniform plate hotter than the drone
-    (relative temperature 1.0, rows 40-64, cols 240-272), in view from the first frame. The drone
-    (optional): body 0.5 on 30 x 12 px, four motors (0.8) 6 x 6 px at its corners, apart.
-
-    :returns: ``(256, 320)`` uint8; the drone's box is ``[x, y, x + 36, y + 18]``.
+    (relative temperature 1.0, rows 40-70, cols 240-280), in view from the first frame; the drone
+    (optional): a cool body with four motors (0.8) at its corners, apart (box ``[x, y, x + 36, y + 20]``).
     """
-    t = np.linspace(0.3, 0.34, 256, dtype=np.float32)[:, None] + 0.003 * rng.standard_normal((256, 320), np.float32)
-    t[40:64, 240:272] = 1.0
-    if drone_xy is not None:
-        x, y = drone_xy
-        t[y + 3:y + 15, x + 3:x + 33] = 0.5
-        for mx, my in ((x, y), (x + 30, y), (x, y + 12), (x + 30, y + 12)):
-            t[my:my + 6, mx:mx + 6] = 0.8
-    return np.clip(255.0 * np.clip(t, 0, 1) ** 0.6, 0, 255).astype(np.uint8)
+    return _agc_frame(rng, drone_xy=drone_xy, plate_t=1.0, motor_t=0.8)
 
 
 def _flight(rng, n: int = 240, enter: int = 30):
     """The lamp alone for ``enter`` frames, then the drone crossing the hall (``(frame, truth)``)."""
     for k in range(n):
         xy = (20 + (k - enter) % 240, 150 + int(20 * np.sin(k / 20))) if k >= enter else None
-        yield _hall(rng, drone_xy=xy), (np.array([xy[0], xy[1], xy[0] + 36, xy[1] + 18], float) if xy else None)
+        yield _hall(rng, drone_xy=xy), (np.array([xy[0], xy[1], xy[0] + 36, xy[1] + 20], float) if xy else None)
 
 
 def _on_drone(fixtures):
@@ -63,7 +55,7 @@ def test_the_fixture_cue_frees_the_track_for_the_drone():
 def test_a_drone_hovering_from_the_first_frame_is_not_a_fixture():
     rng = np.random.default_rng(2)
     tr = ThermalTracker()
-    truth = np.array([100, 150, 136, 168], float)
+    truth = np.array([100, 150, 136, 170], float)
     hits = 0
     for k in range(150):  # 5 s, not moving: its motors make a hot core, the lamp's plate has none
         st = tr.step(_hall(rng, drone_xy=(100, 150)), dt_s=DT_S)
