@@ -18,10 +18,25 @@ Two kinds of input, both streamed one frame at a time:
   ``<object><bndbox><xmin>..``, pixels). An empty label file is a negative; an image without
   any label file is skipped (not labelled yet).
 
+* **A folder of labelled clips in the Svanström layout** (``Video_V/``, ``Video_IR/``,
+  ``labels/``; :mod:`uav_replay.app.clips`): only its :attr:`~uav_replay.app.clips.Split.TRAIN`
+  clips, never a held-out one. Labelled frames of the drone clips are positives (every
+  ``clip_every``-th); every ``clip_every``-th frame of the bird / airplane / helicopter clips is a
+  hard negative (what the detector must not box). Drone-clip frames without a label row are left
+  out: the dataset does not say whether the drone is out of view or only unlabelled.
+
 Camera stamps are on the camera's clock; VICON's are on the host clock. The label of a frame is
 VICON interpolated at the frame's *host* capture time, mapped by ``camera_clock`` (offset +
 drift). Without one, the recording's ``uav_replay.truth`` metadata gives it when present (a
-simulated recording), else stamps are taken as host time (a hardware-synchronised rig).
+simulated recording), else the recording's own clock fit (:func:`uav_replay.replay.clock.
+estimate_clock`, what ``run`` uses) maps the iPhone's stamps to host time.
+
+A frame is labelled once VICON has passed its host time; it waits for its exposure (ISO) and
+``/truth`` messages only while VICON is less than ``LabelParams.max_wait_ns`` past it, so a
+recording whose exposure topic is missing or of another type still labels every frame (issue
+#16: 19 of 396 frames were labelled when the frames waited for an exposure that never came, and
+VICON had moved on by the time they were let go). :class:`LabelStats` counts every candidate
+frame: labelled with the drone, labelled negative, or skipped, by reason (:data:`SKIP_REASONS`).
 """
 
 from __future__ import annotations
@@ -131,7 +146,11 @@ class LabelParams:
         entirely outside makes the frame a negative.
     :param min_box_px: projected boxes smaller than this (either side, px) make the frame skipped.
     :param max_vicon_gap_ns: VICON samples bracketing the frame further apart than this: skipped.
-    :param max_pending: frames waiting for the VICON sample after them (bounded buffer).
+    :param max_pending: frames waiting for the VICON sample after them (bounded buffer; frames
+        let go early by it are labelled if VICON still brackets them).
+    :param max_wait_ns: once VICON is this far past a frame, the frame is labelled without its
+        exposure or truth message (a recording that lacks them, or has them late).
+    :param clip_every: every n-th frame of a labelled clip (30 fps neighbours are near copies).
     """
 
     every_n: int = 1
@@ -141,6 +160,41 @@ class LabelParams:
     min_box_px: float = 4.0
     max_vicon_gap_ns: int = 50_000_000
     max_pending: int = 64
+    max_wait_ns: int = 500_000_000
+    clip_every: int = 3
+
+
+SKIP_REASONS = {
+    "no_calibration": "no CameraInfo or rig -> camera transform yet",
+    "no_vicon": "VICON (drone or rig) does not bracket the frame's host time",
+    "vicon_gap": "the VICON samples around the frame are more than max_vicon_gap_ns apart",
+    "cut_by_border": "the drone is partly outside the image (less than min_visible inside)",
+    "too_small": "the projected box is under min_box_px on a side",
+}
+
+
+@dataclass(slots=True)
+class LabelStats:
+    """What became of the candidate frames (every ``every_n``-th camera frame), per input.
+
+    ``labelled`` frames have the drone's box, ``negatives`` are labelled without it (drone out of
+    view, or dark with ``dark_iso``); ``skipped`` counts the rest by reason (:data:`SKIP_REASONS`).
+    """
+
+    candidates: int = 0
+    labelled: int = 0
+    negatives: int = 0
+    skipped: dict[str, int] = field(default_factory=dict)
+
+    def skip(self, reason: str) -> None:
+        self.skipped[reason] = self.skipped.get(reason, 0) + 1
+
+    def summary(self) -> str:
+        """``"396 candidates: 390 with the drone, 2 negatives, 4 skipped (cut_by_border 4)"``."""
+        n_skip = sum(self.skipped.values())
+        why = ", ".join(f"{k} {v}" for k, v in sorted(self.skipped.items()))
+        return (f"{self.candidates} candidates: {self.labelled} with the drone, {self.negatives} negatives, "
+                f"{n_skip} skipped" + (f" ({why})" if why else ""))
 
 
 @dataclass(frozen=True, slots=True)
@@ -175,13 +229,19 @@ class LabelledFrame:
 # Recordings
 
 
-def _iter_decoded(path: Path, topics: list[str], contract: Contract) -> Iterator[tuple[str, Any, dict | None]]:
-    """First ``("", None, truth_metadata_or_None)``, then ``(topic, record, None)`` in log-time order."""
+def _iter_decoded(path: Path, topics: list[str], contract: Contract, *, fit_clock: bool
+                  ) -> Iterator[tuple[str, Any, Any]]:
+    """First ``("", None, (truth_metadata_or_None, clock_model_or_None))``, then ``(topic, record,
+    None)`` in log-time order. The clock model is the recording's clock fit, made only when
+    ``fit_clock`` and the recording has no truth metadata."""
+    from uav_replay.replay.clock import estimate_clock
     from uav_replay.replay.source import open_source
 
     with open_source(path, contract=contract) as src:
         meta = src.metadata(TRUTH_METADATA_NAME)
-        yield "", None, (json.loads(meta["json"]) if meta and "json" in meta else None)
+        truth = json.loads(meta["json"]) if meta and "json" in meta else None
+        model = estimate_clock(src, contract=contract) if fit_clock and truth is None else None
+        yield "", None, (truth, model)
         for m in src.iter_decoded(topics=topics):
             yield m.raw.topic, m.record, None
 
@@ -259,32 +319,46 @@ def project_drone_box(K: np.ndarray, d: np.ndarray, T_cam_drone: np.ndarray, siz
 
 def iter_recording_labels(path: str | Path, *, params: LabelParams = LabelParams(),
                           size: DroneSizeModel | None = None, camera_clock: CameraClock | None = None,
-                          contract: Contract = DEFAULT_CONTRACT) -> Iterator[LabelledFrame]:
+                          contract: Contract = DEFAULT_CONTRACT,
+                          stats: LabelStats | None = None) -> Iterator[LabelledFrame]:
     """Label the RGB frames of one recording by projecting VICON; streams (bounded buffers).
 
     :param size: the drone's hull; None: from the truth metadata when present, else the default.
     :param camera_clock: maps camera stamps to host time; None: from the truth metadata when
-        present, else identity.
+        present, else the recording's clock fit (module docstring).
+    :param stats: filled with what became of every candidate frame (None: not counted).
     :raises ReplayError: unreadable file, or no CameraInfo / tf_static / VICON in it.
     """
+    stats = LabelStats() if stats is None else stats
     path = Path(path)
     if not path.is_file():
         raise ReplayError(f"expected a recording at {path}, found no file")
     t_img, t_info, t_exp = contract.topic(Role.RGB_IMAGE), contract.topic(Role.RGB_INFO), contract.topic(Role.RGB_EXPOSURE)
     t_drone, t_rig = contract.topic(Role.VICON_DRONE), contract.topic(Role.VICON_RIG)
     t_tf, t_truth = contract.topic(Role.TF_STATIC), contract.topic(Role.TRUTH_RGB_BOXES)
-    stream = _iter_decoded(path, [t_img, t_info, t_exp, t_drone, t_rig, t_tf, t_truth], contract)
+    stream = _iter_decoded(path, [t_img, t_info, t_exp, t_drone, t_rig, t_tf, t_truth], contract,
+                           fit_clock=camera_clock is None)
     try:
-        _, _, truth = next(stream)
+        _, _, (truth, model) = next(stream)
+    except ReplayError:
+        raise
     except Exception as e:  # the mcap reader raises several kinds for a non-MCAP file
         raise ReplayError(f"cannot read {path} as an MCAP recording: {type(e).__name__}: {e}") from None
     if size is None:
         size = DroneSizeModel.from_truth(truth["drone"]) if truth and "drone" in truth else DroneSizeModel()
     if camera_clock is None:
-        camera_clock = clock_from_truth(truth) or CameraClock()
+        camera_clock = clock_from_truth(truth)
+    if camera_clock is not None:
+        to_host = camera_clock.to_host_ns
+    elif model is not None:
+        def to_host(stamp_ns: int) -> int:
+            return model.to_host_ns(SENSOR_IPHONE, stamp_ns)
+    else:
+        to_host = CameraClock().to_host_ns
     info: CameraInfoRecord | None = None
     T_rig_cam: np.ndarray | None = None
-    drone, rig = _PoseBuffer(), _PoseBuffer()
+    drone, rig = _PoseBuffer(horizon_ns=4 * params.max_wait_ns + 2_000_000_000), _PoseBuffer(
+        horizon_ns=4 * params.max_wait_ns + 2_000_000_000)
     iso_by_stamp: dict[int, float] = {}
     truth_by_stamp: dict[int, Any] = {}  # stamp -> the visible TruthBox, or None
     pending: deque[tuple[int, int, Any]] = deque()  # (index, host_ns, image record)
@@ -293,19 +367,31 @@ def iter_recording_labels(path: str | Path, *, params: LabelParams = LabelParams
 
     def emit(idx: int, host_ns: int, img: Any) -> LabelledFrame | None:
         if info is None or T_rig_cam is None:
+            stats.skip("no_calibration")
             return None
         T_w_d = drone.at(host_ns, params.max_vicon_gap_ns)
         T_w_r = rig.at(host_ns, params.max_vicon_gap_ns)
         if T_w_d is None or T_w_r is None:
+            bracketed = all(b.samples and b.samples[0].stamp_ns <= host_ns <= b.samples[-1].stamp_ns
+                            for b in (drone, rig))
+            stats.skip("vicon_gap" if bracketed else "no_vicon")
             return None
         iso = iso_by_stamp.get(img.stamp_ns)
         dark = iso is not None and iso >= params.iso_dark
         negative_dark = params.dark_iso is not None and iso is not None and iso >= params.dark_iso
         T_cam_d = invert_T(T_w_r @ T_rig_cam) @ T_w_d
         box, vis = project_drone_box(info.k, info.d, T_cam_d, size, (info.width, info.height))
-        if box is not None and (vis < params.min_visible or min(box[2] - box[0], box[3] - box[1]) < params.min_box_px):
+        if box is not None and vis < params.min_visible:
+            stats.skip("cut_by_border")
+            return None
+        if box is not None and min(box[2] - box[0], box[3] - box[1]) < params.min_box_px:
+            stats.skip("too_small")
             return None
         boxes = np.zeros((0, 4)) if (box is None or negative_dark) else box[None]
+        if len(boxes):
+            stats.labelled += 1
+        else:
+            stats.negatives += 1
         data = img.data if isinstance(img, CompressedImageRecord) else _raw_to_png(img)
         tb = truth_by_stamp.get(img.stamp_ns)
         return LabelledFrame(data, boxes, f"{path.name}#{idx}", bool(dark), img.stamp_ns, host_ns, iso,
@@ -317,8 +403,11 @@ def iter_recording_labels(path: str | Path, *, params: LabelParams = LabelParams
             idx, host_ns, img = pending[0]
             latest = min(x for x in (drone.latest_ns, rig.latest_ns) if x is not None) if (
                 drone.latest_ns is not None and rig.latest_ns is not None) else None
-            ready = (latest is not None and latest >= host_ns and img.stamp_ns in iso_by_stamp
-                     and (truth is None or img.stamp_ns in truth_by_stamp))
+            vicon_past = latest is not None and latest >= host_ns
+            complete = img.stamp_ns in iso_by_stamp and (truth is None or img.stamp_ns in truth_by_stamp)
+            waited = latest is not None and latest >= host_ns + params.max_wait_ns
+            calibrated = info is not None and T_rig_cam is not None
+            ready = calibrated and vicon_past and (complete or waited)
             if not (ready or force or len(pending) > params.max_pending):
                 return
             pending.popleft()
@@ -348,7 +437,8 @@ def iter_recording_labels(path: str | Path, *, params: LabelParams = LabelParams
                 _trim(truth_by_stamp, 4 * params.max_pending)
             elif topic == t_img and isinstance(rec, (CompressedImageRecord, RawImageRecord)):
                 if index % params.every_n == 0:
-                    pending.append((index, camera_clock.to_host_ns(rec.stamp_ns), rec))
+                    pending.append((index, to_host(rec.stamp_ns), rec))
+                    stats.candidates += 1
                 index += 1
             yield from flush(False)
         yield from flush(True)
@@ -450,15 +540,64 @@ def is_recording(path: Path) -> bool:
     return path.is_file() and path.suffix == ".mcap" or path.is_dir() and any(path.glob("*.mcap"))
 
 
+def is_clip_folder(path: Path) -> bool:
+    """A folder in the Svanström layout (``Video_V/`` or ``Video_IR/`` beside ``labels/``)."""
+    from uav_replay.app.clips import MODALITY_DIRS
+
+    return path.is_dir() and any((path / v).is_dir() for v, _ in MODALITY_DIRS.values())
+
+
+def iter_clip_labels(root: str | Path, *, modality: str = "visible", every: int = 3,
+                     stats: LabelStats | None = None) -> Iterator[LabelledFrame]:
+    """The training split of a Svanström-layout folder as labelled frames (module docstring):
+    JPEG-encoded (quality 95) so a few thousand frames fit in memory.
+
+    :raises ReplayError: no clip folder of that modality, a clip that cannot be read, a label
+        file with an unreadable line (named with its line).
+    """
+    import cv2
+
+    from uav_replay.app.clips import Split, iter_clip, list_clips
+
+    stats = LabelStats() if stats is None else stats
+    clips = list_clips(root, modality, split=Split.TRAIN)
+    if not clips:
+        raise ReplayError(f"expected {modality} training clips under {root}, found none")
+    for clip in clips:
+        for fr in iter_clip(clip, every=every, labelled_only=not clip.negative):
+            stats.candidates += 1
+            boxes = fr.drone_boxes_xyxy_px
+            if clip.negative:
+                stats.negatives += 1
+            elif len(boxes):
+                stats.labelled += 1
+            else:
+                stats.skip("no_drone_label")  # only another class labelled in a drone clip
+                continue
+            data = cv2.imencode(".jpg", fr.image, [cv2.IMWRITE_JPEG_QUALITY, 95])[1].tobytes()
+            yield LabelledFrame(data, boxes, f"{clip.name}#{fr.index}")
+
+
 def iter_labels(paths: Iterable[str | Path], *, params: LabelParams = LabelParams(),
-                contract: Contract = DEFAULT_CONTRACT) -> Iterator[LabelledFrame]:
-    """Every labelled frame of recordings (``.mcap`` files, folders of them) and labelled folders."""
+                contract: Contract = DEFAULT_CONTRACT, modality: str = "visible",
+                stats: dict[str, LabelStats] | None = None) -> Iterator[LabelledFrame]:
+    """Every labelled frame of recordings (``.mcap`` files, folders of them), Svanström-layout
+    clip folders (``modality``'s training clips) and labelled image folders.
+
+    :param stats: filled with one :class:`LabelStats` per recording or clip folder, by path.
+    """
+    stats = {} if stats is None else stats
     for p in map(Path, paths):
         if p.is_file() and p.suffix == ".mcap":
-            yield from iter_recording_labels(p, params=params, contract=contract)
+            yield from iter_recording_labels(p, params=params, contract=contract,
+                                             stats=stats.setdefault(str(p), LabelStats()))
         elif p.is_dir() and any(p.glob("*.mcap")):
             for f in sorted(p.glob("*.mcap")):
-                yield from iter_recording_labels(f, params=params, contract=contract)
+                yield from iter_recording_labels(f, params=params, contract=contract,
+                                                 stats=stats.setdefault(str(f), LabelStats()))
+        elif is_clip_folder(p):
+            yield from iter_clip_labels(p, modality=modality, every=params.clip_every,
+                                        stats=stats.setdefault(str(p), LabelStats()))
         elif p.is_dir():
             yield from iter_folder_labels(p)
         else:
