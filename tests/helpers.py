@@ -38,8 +38,10 @@ def _shared_data() -> Path:
 SHARED_DATA = _shared_data()
 
 
-def copy_without(src: Path, dst: Path, *, drop_topics: Iterable[str] = (), rename: dict[str, str] | None = None) -> Path:
-    """Copy an MCAP recording leaving out ``drop_topics`` (and renaming topics), via the mcap library."""
+def copy_without(src: Path, dst: Path, *, drop_topics: Iterable[str] = (), rename: dict[str, str] | None = None,
+                 metadata: bool = True) -> Path:
+    """Copy an MCAP recording leaving out ``drop_topics`` (and renaming topics; without its metadata
+    records when ``metadata`` is False: another rig's recording, no simulator truth), via the mcap library."""
     drop = set(drop_topics)
     rename = rename or {}
     with open(src, "rb") as fin, open(dst, "wb") as fout:
@@ -60,7 +62,7 @@ def copy_without(src: Path, dst: Path, *, drop_topics: Iterable[str] = (), renam
                                                              schema_ids.get(schema.id, 0) if schema else 0,
                                                              dict(channel.metadata))
             w.add_message(channel_ids[channel.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
-        for md in reader.iter_metadata():
+        for md in reader.iter_metadata() if metadata else ():
             w.add_metadata(md.name, md.metadata)
         w.finish()
     return dst

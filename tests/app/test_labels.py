@@ -117,11 +117,16 @@ def test_vicon_labels_follow_the_camera_clock(tmp_path: Path) -> None:
             np.testing.assert_allclose(fr.boxes_xyxy_px[0], box, atol=0.05)
     assert sum(f.dark for f in frames) == 4
     # Ignoring the 35 ms offset shifts every box by 2 m/s * 35 ms = 7 cm ~ 12 px at 8 m.
-    naive = list(iter_recording_labels(path))  # default: dark frames keep their boxes
+    naive = list(iter_recording_labels(path, camera_clock=CameraClock()))  # default: dark frames keep their boxes
     assert all(len(f.boxes_xyxy_px) == 1 for f in naive) and sum(f.dark for f in naive) == 4
     shift = np.array([naive[i].boxes_xyxy_px[0, 0] - expected[i][1][0] for i in range(5)])
     fx = K[0, 0]
     np.testing.assert_allclose(-shift, fx * 0.07 / 7.8, rtol=0.08)
+    # No clock given and no truth metadata: the recording's clock fit (log time - stamp, its
+    # 12 ms transport latency unknown to it) recovers most of the offset.
+    fitted = list(iter_recording_labels(path))
+    residual = np.array([fitted[i].boxes_xyxy_px[0, 0] - expected[i][1][0] for i in range(5)])
+    assert np.abs(residual).max() < 0.5 * np.abs(shift).min()
     # every_n keeps every n-th frame
     assert [f.source for f in iter_recording_labels(path, params=LabelParams(every_n=10), camera_clock=clock)] == \
         ["rec.mcap#0", "rec.mcap#10", "rec.mcap#20"]
@@ -187,3 +192,79 @@ def test_vicon_labels_match_the_simulators_truth_boxes(tmp_path: Path) -> None:
     lag = np.array([f.boxes_xyxy_px[0] - f.truth_xyxy_px for f in lagged if f.truth_xyxy_px is not None
                     and len(f.boxes_xyxy_px)])
     assert np.abs(lag).max() > 2 * np.abs(err).max()
+
+
+def test_a_recording_without_truth_metadata_or_exposure_labels_every_usable_frame(tmp_path: Path) -> None:
+    """Issue #16: another rig's recording (no simulator truth metadata, its exposure topic of a
+    type that is not decoded) labelled 20 of 399 frames: the frames waited for an ISO that never
+    came, and VICON had moved on when they were let go. Now every usable frame is labelled, on
+    the camera clock the recording's clock fit gives, and the skipped ones are counted by reason."""
+    from tests.helpers import copy_without
+    from uav_replay.app.labels import LabelStats
+    from uav_replay.app.simulate import load_scenario, simulate_to_file
+
+    cfg = tmp_path / "fast.toml"
+    cfg.write_text("[rgb]\nrate_hz = 15.0\n\n[thermal]\nrate_hz = 5.0\n")
+    sim = tmp_path / "sim.mcap"
+    simulate_to_file(sim, load_scenario("default", cfg), seed=32, duration_s=4.0)
+    foreign = copy_without(sim, tmp_path / "foreign.mcap", drop_topics=["/iphone/exposure"], metadata=False)
+    stats = LabelStats()
+    frames = list(iter_recording_labels(foreign, stats=stats))
+    assert stats.candidates == 60 and len(frames) == stats.labelled + stats.negatives
+    assert len(frames) >= 0.9 * stats.candidates, stats.summary()
+    assert sum(stats.skipped.values()) == stats.candidates - len(frames)
+    assert set(stats.skipped) <= {"no_calibration", "no_vicon", "vicon_gap", "cut_by_border", "too_small"}
+    err = np.array([f.boxes_xyxy_px[0] - f.truth_xyxy_px for f in frames
+                    if f.truth_xyxy_px is not None and len(f.boxes_xyxy_px)])
+    assert len(err) >= 30 and np.abs(err).max() < 6.0, np.abs(err).max(axis=0)  # the clock fit's camera clock
+    assert f"{stats.candidates} candidates: {stats.labelled} with the drone" in stats.summary()
+
+
+def test_skip_reasons_are_counted(tmp_path: Path) -> None:
+    from uav_replay.app.labels import LabelStats
+
+    path = tmp_path / "rec.mcap"
+    _write_recording(path, offset_ns=0, iso_dark_from=99)
+    stats = LabelStats()
+    assert list(iter_recording_labels(path, params=LabelParams(min_box_px=500.0), stats=stats)) == []
+    assert stats.candidates == 28 and stats.skipped == {"too_small": 28}
+    stats = LabelStats()
+    out = list(iter_recording_labels(path, params=LabelParams(max_vicon_gap_ns=1), stats=stats))
+    assert stats.skipped == {"vicon_gap": 28 - len(out)} and stats.skipped["vicon_gap"] > 20
+
+
+def _write_clip(path: Path, n: int) -> None:
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 30, (64, 48))
+    for i in range(n):
+        w.write(np.full((48, 64, 3), 20 * i, np.uint8))
+    w.release()
+
+
+def test_clip_folders_give_the_training_split_only(tmp_path: Path) -> None:
+    """A Svanström-layout folder: labelled frames of training drone clips, every frame of the
+    training negative clips as negatives; never a held-out clip (V_DRONE_003, V_BIRD_004)."""
+    from uav_replay.app.labels import LabelStats, iter_clip_labels
+
+    (tmp_path / "Video_V").mkdir()
+    (tmp_path / "labels" / "V").mkdir(parents=True)
+    for name in ("V_DRONE_002", "V_DRONE_003", "V_BIRD_003", "V_BIRD_004"):
+        _write_clip(tmp_path / "Video_V" / f"{name}.mp4", 6)
+    rows = "frame,label,x,y,width,height\n0,DRONE,1,2,10,8\n2,DRONE,3,4,10,8\n3,BIRD,5,5,4,4\n"
+    for name in ("V_DRONE_002", "V_DRONE_003"):
+        (tmp_path / "labels" / "V" / f"{name}_LABELS.csv").write_text(rows)
+    (tmp_path / "labels" / "V" / "V_BIRD_003_LABELS.csv").write_text("frame,label,x,y,width,height\n1,BIRD,5,5,4,4\n")
+    stats: dict = {}
+    frames = list(iter_labels([tmp_path], params=LabelParams(clip_every=1), stats=stats))
+    assert [f.source for f in frames] == ["V_BIRD_003#" + str(i) for i in range(6)] + [
+        "V_DRONE_002#0", "V_DRONE_002#2"]
+    assert all(len(f.boxes_xyxy_px) == 0 for f in frames[:6])
+    np.testing.assert_allclose(frames[6].boxes_xyxy_px, [[1, 2, 11, 10]])
+    st = stats[str(tmp_path)]
+    assert (st.candidates, st.labelled, st.negatives, st.skipped) == (9, 2, 6, {"no_drone_label": 1})
+    assert cv2.imdecode(np.frombuffer(frames[0].image, np.uint8), cv2.IMREAD_COLOR).shape == (48, 64, 3)
+    # An unreadable label line names the file and the line.
+    (tmp_path / "labels" / "V" / "V_DRONE_002_LABELS.csv").write_text(rows + "4,DRONE,x,1,2,3\n")
+    with pytest.raises(ReplayError, match=r"V_DRONE_002_LABELS.csv line 5"):
+        list(iter_clip_labels(tmp_path, every=1, stats=LabelStats()))
+    with pytest.raises(ReplayError, match="expected a folder of clips"):
+        list(iter_clip_labels(tmp_path, modality="thermal"))

@@ -78,3 +78,18 @@ def test_rejects_data_without_any_drone(samples: list[TrainSample]) -> None:
         train_detector([samples[2]], params=FAST)
     with pytest.raises(TypeError):
         train_detector(samples, FAST)  # options are keyword-only
+
+
+def test_fine_tuning_starts_from_the_given_weights(samples: list[TrainSample]) -> None:
+    """``init_state``: the run starts where the given weights are (its first loss is the trained
+    run's last, not a random net's), and the given state is not changed."""
+    from dataclasses import replace
+
+    a = train_detector(samples, params=FAST)
+    before = {k: v.clone() for k, v in a.state_dict.items()}
+    tuned = train_detector(samples, params=replace(FAST, steps=3, lr=1e-4, seed=5), init_state=a.state_dict)
+    scratch = train_detector(samples, params=replace(FAST, steps=3, lr=1e-4, seed=5))
+    assert tuned.losses[0] < 0.7 * scratch.losses[0], (tuned.losses, scratch.losses)
+    assert all(np.array_equal(before[k].numpy(), a.state_dict[k].numpy()) for k in before)
+    with pytest.raises(RuntimeError):  # a state of another architecture does not load
+        train_detector(samples, params=replace(FAST, steps=1), init_state={"nothing": a.state_dict[next(iter(a.state_dict))]})

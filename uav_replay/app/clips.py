@@ -32,6 +32,7 @@ import cv2
 import numpy as np
 
 from uav_replay.errors import ReplayError
+from uav_replay.pipeline.rgb_train import TrainSample
 
 MODALITY_DIRS = {"thermal": ("Video_IR", "IR"), "visible": ("Video_V", "V")}
 CLASSES = ("DRONE", "BIRD", "AIRPLANE", "HELICOPTER")
@@ -90,6 +91,11 @@ class ClipFrame:
         """``(K, 4)`` the boxes labelled ``DRONE``."""
         keep = [i for i, lab in enumerate(self.labels) if lab == "DRONE"]
         return self.boxes_xyxy_px[keep].reshape(-1, 4)
+
+    def to_sample(self) -> TrainSample:
+        """The frame as a detector sample: its drone boxes only, so a bird, an airplane or a
+        helicopter frame is a negative (a hard one: the thing the detector must not box)."""
+        return TrainSample(self.image, self.drone_boxes_xyxy_px, False, f"{self.clip}#{self.index}")
 
 
 def clip_split(kind: str, number: int) -> Split:

@@ -1,7 +1,13 @@
-"""``uav-replay train``: train the RGB detector from recordings and/or labelled image folders.
+"""``uav-replay train``: train the RGB detector from recordings, labelled clips and image folders.
 
-Labels come from :mod:`uav_replay.app.labels` (VICON projected for recordings; YOLO or VOC
-for folders); the loop is :func:`uav_replay.pipeline.rgb_train.train_detector`. The weights are
+Labels come from :mod:`uav_replay.app.labels` (VICON projected for recordings, the Svanström
+layout's CSV boxes for clip folders, YOLO or VOC for image folders); ``--sim-frames N`` adds N
+frames of the simulator's randomised training appearance family (:mod:`uav_replay.sim.appearance`:
+never its held-out halls and drones). The loop is :func:`uav_replay.pipeline.rgb_train.train_detector`.
+
+``--init [WEIGHTS]`` fine-tunes (the shipped weights when no file is named) instead of starting
+from scratch: the architecture comes from that file, the defaults become ``--steps 300 --lr
+4e-4`` (about 5 min on this 2-core CPU at 0.85 s/step, more when it is shared). The weights are
 written atomically (temporary file + rename); a checkpoint ``WEIGHTS.pt.checkpoint`` is kept
 every ``--checkpoint-every`` steps while training and removed at the end.
 """
@@ -18,6 +24,9 @@ from uav_replay.errors import OutputExistsError, UsageError
 
 log = logging.getLogger("uav_replay")
 
+INIT_STEPS = 300  # fine-tuning default: ~5 min at 0.85 s/step on 2 idle cores
+INIT_LR = 4e-4
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     from uav_replay.pipeline.rgb_train import TrainParams
@@ -25,14 +34,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     d = TrainParams()
     p = subparsers.add_parser("train", help="train the RGB drone detector",
                               description=__doc__.splitlines()[0])
-    p.add_argument("inputs", nargs="+", metavar="RECORDING_OR_FOLDER",
-                   help=".mcap recordings (labels from VICON) or folders of YOLO/VOC-labelled images")
+    p.add_argument("inputs", nargs="*", metavar="RECORDING_OR_FOLDER",
+                   help=".mcap recordings (labels from VICON), Svanström-layout clip folders (their training "
+                        "split) or folders of YOLO/VOC-labelled images")
     p.add_argument("-o", "--output", required=True, type=Path, help="weights file to write (.pt)")
-    p.add_argument("--steps", type=int, default=d.steps, help=f"optimiser steps (default {d.steps})")
+    p.add_argument("--init", nargs="?", const="shipped", default=None, metavar="WEIGHTS",
+                   help="fine-tune from these weights (no value: the shipped ones) instead of from scratch")
+    p.add_argument("--steps", type=int, default=None,
+                   help=f"optimiser steps (default {d.steps}; {INIT_STEPS} with --init)")
     p.add_argument("--seed", type=int, default=d.seed, help=f"random seed (default {d.seed})")
     p.add_argument("--batch", type=int, default=d.batch_size, help=f"patches per step (default {d.batch_size})")
-    p.add_argument("--lr", type=float, default=d.lr, help=f"peak learning rate (default {d.lr})")
+    p.add_argument("--lr", type=float, default=None, help=f"peak learning rate (default {d.lr}; {INIT_LR} with --init)")
     p.add_argument("--every-n", type=int, default=3, help="use every n-th camera frame of a recording (default 3)")
+    p.add_argument("--modality", choices=("visible", "thermal"), default="visible",
+                   help="which clips of a Svanström-layout folder (default visible)")
+    p.add_argument("--clip-every", type=int, default=3, help="use every n-th frame of a clip (default 3)")
+    p.add_argument("--sim-frames", type=int, default=0, metavar="N",
+                   help="add N frames of the simulator's randomised training family (default 0)")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
                    help="auto: CUDA when available, else CPU")
     p.add_argument("--checkpoint-every", type=int, default=250, metavar="N",
@@ -62,14 +80,25 @@ def run(args: argparse.Namespace) -> int:
     from uav_replay.pipeline.rgb_train import TrainParams, train_detector
     from uav_replay.app.labels import LabelParams, iter_labels
 
+    d = TrainParams()
+    steps = args.steps if args.steps is not None else (INIT_STEPS if args.init else d.steps)
+    lr = args.lr if args.lr is not None else (INIT_LR if args.init else d.lr)
     out: Path = args.output
     if out.exists() and not args.force:
         raise OutputExistsError(f"{out} exists; pass --force to overwrite it")
-    if args.steps < 1 or args.batch < 1 or args.every_n < 1:
-        raise UsageError(f"expected --steps, --batch and --every-n >= 1, found {args.steps}, {args.batch}, {args.every_n}")
+    if steps < 1 or args.batch < 1 or args.every_n < 1 or args.clip_every < 1 or args.sim_frames < 0:
+        raise UsageError(f"expected --steps, --batch, --every-n, --clip-every >= 1 and --sim-frames >= 0, found "
+                         f"{steps}, {args.batch}, {args.every_n}, {args.clip_every}, {args.sim_frames}")
+    if not args.inputs and not args.sim_frames:
+        raise UsageError("expected recordings, folders or --sim-frames N, found none")
     for p in args.inputs:
         if not Path(p).exists():
             raise UsageError(f"expected a recording or a folder at {p}, found nothing")
+    init = None
+    if args.init is not None:
+        from uav_replay.app.weights import load_detector
+
+        init = load_detector(None if args.init == "shipped" else args.init)  # PipelineError (exit 6) if not ours
     out.parent.mkdir(parents=True, exist_ok=True)
 
     import torch
@@ -80,10 +109,22 @@ def run(args: argparse.Namespace) -> int:
 
     t_start = time.monotonic()
     samples = []
+    stats: dict = {}
     with tqdm(desc="labels", unit="frame", dynamic_ncols=True) as bar:
-        for fr in iter_labels(args.inputs, params=LabelParams(every_n=args.every_n)):
+        for fr in iter_labels(args.inputs, params=LabelParams(every_n=args.every_n, clip_every=args.clip_every),
+                              modality=args.modality, stats=stats):
             samples.append(fr.to_sample())
             bar.update(1)
+    for path, st in stats.items():
+        print(f"{Path(path).name}: {st.summary()}")
+    if args.sim_frames:
+        from uav_replay.sim.appearance import TRAIN_FAMILY, render_family_samples
+
+        with tqdm(total=args.sim_frames, desc="sim frames", unit="frame", dynamic_ncols=True) as bar:
+            for i in range(0, args.sim_frames, 50):
+                n = min(50, args.sim_frames - i)
+                samples += render_family_samples(TRAIN_FAMILY, n=n, seed=args.seed * 1_000_003 + i)
+                bar.update(n)
     n_pos = sum(len(s.boxes_xyxy_px) > 0 for s in samples)
     n_dark = sum(s.dark for s in samples)
     mb = sum(len(s.image) for s in samples if isinstance(s.image, bytes)) / 1e6
@@ -92,8 +133,9 @@ def run(args: argparse.Namespace) -> int:
     if n_pos == 0:
         raise UsageError(f"expected labelled frames with the drone in {', '.join(map(str, args.inputs))}, found none")
 
-    params = TrainParams(steps=args.steps, batch_size=args.batch, lr=args.lr, seed=args.seed)
-    arch = RgbArch()
+    warmup = min(d.warmup_steps, max(1, steps // 10))
+    params = TrainParams(steps=steps, batch_size=args.batch, lr=lr, seed=args.seed, warmup_steps=warmup)
+    arch = init.arch if init is not None else RgbArch()
     ckpt = out.with_name(out.name + ".checkpoint")
     bar = tqdm(total=params.steps, desc=f"train ({device})", unit="step", dynamic_ncols=True)
     recent: list[float] = []
@@ -102,6 +144,12 @@ def run(args: argparse.Namespace) -> int:
     def info(step: int) -> dict:
         return {"steps_done": step, "seed": params.seed, "train_params": asdict(params), "device": device,
                 "inputs": [Path(p).name for p in args.inputs], "every_n": args.every_n,
+                "clip_every": args.clip_every, "modality": args.modality, "sim_frames": args.sim_frames,
+                "init": None if init is None else {"weights": args.init, **{k: init.info.get(k) for k in (
+                    "inputs", "steps_done", "init") if k in init.info}},
+                "labels": {Path(p).name: {"candidates": st.candidates, "labelled": st.labelled,
+                                          "negatives": st.negatives, "skipped": dict(st.skipped)}
+                           for p, st in stats.items()},
                 "n_samples": len(samples), "n_positive": n_pos, "n_dark": n_dark,
                 "train_s": round(time.monotonic() - t_train, 1), "torch": str(torch.__version__)}
 
@@ -115,7 +163,8 @@ def run(args: argparse.Namespace) -> int:
             _save(make_weights_payload(arch, model.state_dict(), info(step + 1)), ckpt)
 
     try:
-        result = train_detector(samples, params=params, arch=arch, device=device, progress=progress)
+        result = train_detector(samples, params=params, arch=arch, device=device, progress=progress,
+                                init_state=None if init is None else init.state)
     finally:
         bar.close()
     meta = info(params.steps)

@@ -195,10 +195,13 @@ ProgressFn = Callable[[int, dict[str, float], Any], None]
 
 def train_detector(samples: Sequence[TrainSample], *, params: TrainParams = TrainParams(),
                    arch: RgbArch = RgbArch(), device: str = "cpu", num_threads: int = 2,
-                   progress: ProgressFn | None = None) -> TrainResult:
-    """Train a detector from scratch on ``samples``.
+                   progress: ProgressFn | None = None, init_state: dict[str, Any] | None = None) -> TrainResult:
+    """Train a detector on ``samples``, from scratch or from ``init_state`` (fine-tuning).
 
     :param samples: labelled frames; at least one must have a box.
+    :param init_state: weights to start from (a state dict of ``arch``, fp16 or fp32); None:
+        random init. Fine-tuning keeps the BatchNorm recalibration at the end: the statistics of
+        the new data replace the old ones.
     :param device: ``"cpu"`` or ``"cuda"`` (deterministic only on CPU).
     :param progress: called after every step with ``(step, {"loss": ..., part: ...}, model)``
         (the CLI draws its progress bar and saves checkpoints from it).
@@ -216,7 +219,10 @@ def train_detector(samples: Sequence[TrainSample], *, params: TrainParams = Trai
     devices = [torch.device(device).index or 0] if device.startswith("cuda") else []
     with torch.random.fork_rng(devices=devices):
         torch.manual_seed(params.seed)
-        model = build_model(arch).to(device)
+        model = build_model(arch)
+        if init_state is not None:
+            model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in init_state.items()})
+        model = model.to(device)
         model.train()
         decay, no_decay = [], []
         for name, prm in model.named_parameters():
@@ -290,6 +296,8 @@ class EvalResult:
     :param false_positives: accepted boxes matching no label, summed over all samples.
     :param mean_score: mean score of the correct detections (NaN when none).
     :param ious: ``(n_positive,)`` IoU of each positive sample's best accepted box (0 if none).
+    :param negatives_with_box: negative samples with at least one accepted box (a bird or a
+        lamp taken for the drone).
     """
 
     correct_rate: float
@@ -298,6 +306,7 @@ class EvalResult:
     false_positives: int
     mean_score: float
     ious: np.ndarray = field(repr=False)
+    negatives_with_box: int = 0
 
 
 def evaluate_detector(detector: RgbDetector, samples: Sequence[TrainSample], *, iou_min: float = 0.5,
@@ -310,7 +319,7 @@ def evaluate_detector(detector: RgbDetector, samples: Sequence[TrainSample], *, 
         window around the frame centre. False: the full frame.
     """
     rng = np.random.default_rng(0) if rng is None else rng
-    ious, scores, fps, n_neg = [], [], 0, 0
+    ious, scores, fps, n_neg, neg_boxed = [], [], 0, 0, 0
     for s in samples:
         img = s.decode()
         truth = np.asarray(s.boxes_xyxy_px, np.float64).reshape(-1, 4)
@@ -331,6 +340,8 @@ def evaluate_detector(detector: RgbDetector, samples: Sequence[TrainSample], *, 
                 scores.append(float(r.scores[0]))
         else:
             n_neg += 1
+            neg_boxed += int(len(r.scores) > 0)
     ious_a = np.asarray(ious, np.float64)
     rate = float(np.mean(ious_a >= iou_min)) if len(ious_a) else float("nan")
-    return EvalResult(rate, len(ious_a), n_neg, fps, float(np.mean(scores)) if scores else float("nan"), ious_a)
+    return EvalResult(rate, len(ious_a), n_neg, fps, float(np.mean(scores)) if scores else float("nan"), ious_a,
+                      neg_boxed)
