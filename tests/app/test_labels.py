@@ -164,6 +164,16 @@ def test_label_errors(tmp_path: Path) -> None:
         read_voc_label("<annotation>")
     boxes, wh = read_voc_label("<annotation><size><width>4</width><height>3</height></size></annotation>")
     assert boxes.shape == (0, 4) and wh == (4, 3)
+    with pytest.raises(ReplayError, match="expected numbers"):
+        read_yolo_label("0 0.5 half 0.1 0.1\n", (10, 10))
+    with pytest.raises(ReplayError, match="expected numbers in <bndbox>"):
+        read_voc_label("<annotation><object><bndbox><xmin>a</xmin></bndbox></object></annotation>")
+    folder = tmp_path / "labelled"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "a.jpg"), np.zeros((8, 8, 3), np.uint8))
+    (folder / "a.txt").write_text("0 0.5 0.5 0.2 0.2\n0 0.5\n")
+    with pytest.raises(ReplayError, match=r"a\.txt: YOLO label line 2"):
+        list(iter_folder_labels(folder))
     with pytest.raises(ReplayError, match="expected a .mcap recording or a folder"):
         list(iter_labels([tmp_path / "missing.txt"]))
     bad = tmp_path / "bad.mcap"

@@ -481,7 +481,10 @@ def read_yolo_label(text: str, image_wh: tuple[int, int], *, classes: Sequence[i
             continue
         if len(parts) != 5:
             raise ReplayError(f"YOLO label line {n}: expected 'class cx cy w h', found {line.strip()!r}")
-        c, cx, cy, bw, bh = int(float(parts[0])), *map(float, parts[1:])
+        try:
+            c, cx, cy, bw, bh = int(float(parts[0])), *map(float, parts[1:])
+        except ValueError:
+            raise ReplayError(f"YOLO label line {n}: expected numbers 'class cx cy w h', found {line.strip()!r}") from None
         if classes is not None and c not in classes:
             continue
         out.append([(cx - bw / 2) * w, (cy - bh / 2) * h, (cx + bw / 2) * w, (cy + bh / 2) * h])
@@ -505,7 +508,11 @@ def read_voc_label(text: str, *, names: Sequence[str] | None = None) -> tuple[np
         bb = obj.find("bndbox")
         if bb is None:
             continue
-        out.append([float(bb.findtext(k)) for k in ("xmin", "ymin", "xmax", "ymax")])
+        try:
+            out.append([float(bb.findtext(k)) for k in ("xmin", "ymin", "xmax", "ymax")])
+        except (TypeError, ValueError):
+            found = {k: bb.findtext(k) for k in ("xmin", "ymin", "xmax", "ymax")}
+            raise ReplayError(f"VOC label: expected numbers in <bndbox>, found {found}") from None
     return np.asarray(out, np.float64).reshape(-1, 4), wh
 
 
@@ -526,13 +533,17 @@ def iter_folder_labels(folder: str | Path, *, classes: Sequence[int] | None = No
         if not txt.is_file() and not xml.is_file():
             continue
         data = img_path.read_bytes()
-        if xml.is_file():
-            boxes, wh = read_voc_label(xml.read_text(encoding="utf-8"), names=names)
-        else:
-            img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-            if img is None:
-                raise ReplayError(f"cannot decode image {img_path}")
-            boxes = read_yolo_label(txt.read_text(encoding="utf-8"), (img.shape[1], img.shape[0]), classes=classes)
+        label = xml if xml.is_file() else txt
+        try:
+            if xml.is_file():
+                boxes, wh = read_voc_label(xml.read_text(encoding="utf-8"), names=names)
+            else:
+                img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+                if img is None:
+                    raise ReplayError(f"cannot decode image {img_path}")
+                boxes = read_yolo_label(txt.read_text(encoding="utf-8"), (img.shape[1], img.shape[0]), classes=classes)
+        except ReplayError as e:  # name the file: the parsers know only the text
+            raise ReplayError(f"{label}: {e}") from None
         yield LabelledFrame(data, boxes, str(img_path))
 
 
