@@ -36,7 +36,20 @@ from uav_replay.app.weights import default_weights_path, load_detector  # noqa: 
 from uav_replay.pipeline.rgb import RgbDetector  # noqa: E402
 from uav_replay.pipeline.rgb_train import evaluate_detector  # noqa: E402
 
-DEFAULT_CLIPS = ROOT.parent.parent / "shared" / "data" / "svanstrom-train"
+def _default_clips() -> Path:
+    """``$UAV_REPLAY_SHARED_DATA/svanstrom-train``, else ``../shared/data/svanstrom-train`` beside the
+    checkout (or beside its parent: a git worktree under ``wt/``)."""
+    import os
+
+    if os.environ.get("UAV_REPLAY_SHARED_DATA"):
+        return Path(os.environ["UAV_REPLAY_SHARED_DATA"]) / "svanstrom-train"
+    for up in (ROOT.parent, ROOT.parent.parent):
+        if (up / "shared" / "data" / "svanstrom-train").is_dir():
+            return up / "shared" / "data" / "svanstrom-train"
+    return ROOT.parent / "shared" / "data" / "svanstrom-train"
+
+
+DEFAULT_CLIPS = _default_clips()
 
 
 def real_clips(detector: RgbDetector, root: Path, *, every: int) -> dict:
