@@ -1,4 +1,5 @@
-"""Thermal drone detector: Yen's maximum-correlation threshold, closing, components, validity checks.
+"""Thermal drone detector: Yen's maximum-correlation threshold, closing, components, validity checks;
+or a local-contrast threshold grown from the hot core to the warm body (``method="local"``).
 
 The paper thresholds the 8-bit thermal frame with Yen's method (Yen, Chang & Chang 1995) and
 takes the drone's box from the foreground. Yen always returns a threshold, so on a frame without
@@ -48,6 +49,17 @@ REJECT_EXCLUDED = "excluded_zone"
 REJECT_FG_FRACTION = "foreground_fraction"
 REJECT_STATIC = "static_heat"
 REJECT_BACKGROUND = "background"
+REJECT_CLUTTER = "clutter"
+
+# Detection methods (``ThermalParams.method``): local contrast (default) or the paper's global Yen threshold.
+METHOD_LOCAL = "local"
+METHOD_YEN = "yen"
+METHODS = (METHOD_LOCAL, METHOD_YEN)
+# The real Svanström clips' labels (320 x 256) box the whole airframe: median label minus grown
+# blob 7.1 x 4.9 px on the training clips (slope 1.1 / 0.7 against the blob's size, so a margin,
+# not a factor); with it 100 % of their labelled frames reach IoU 0.3 when the blob is found,
+# without it 62 % (the blob alone is the warm 40-60 % of the label's area).
+CLIP_BOX_MARGIN_PX = (7.0, 5.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,6 +116,36 @@ class ThermalParams:
     :param merge_gap: accepted blobs closer than ``merge_gap`` times the larger one's smaller side
         (and at least ``closing_px``) in both x and y are one target: a close drone's motors and
         body separate under the threshold. Their union box is reported (0 disables).
+    :param method: ``"yen"`` (default, the rig's): the paper's global Yen threshold with the checks
+        above (14.7 % of the held-out real clips' labelled frames at IoU >= 0.3); ``"local"``:
+        local-contrast seeds grown from the hot core to the warm body (:func:`_detect_local`;
+        with :func:`clip_params` 90.9 % there; 98-99.7 % correct on the simulated default and
+        warm-fixture halls, where Yen has 99.7 % and 88.5-91.9 %: README, bench_thermal_heldout).
+        Not yet the rig's default: a close drone larger than the background's median (80 px on
+        640 x 512) is lost in it, and its whole-frame search is slower (40 fps at 640 x 512).
+        The parameters below are the local method's; the ones above are Yen's, except
+        ``max_area_fraction``, ``max_aspect`` and ``max_background_fraction``, which both use.
+    :param local_cells: the coarse background is a median on a grid of about this many cells
+        across the frame's width (8 px cells on 320 x 256 frames, 16 px on 640 x 512).
+    :param local_median_cells: side of that median (odd, cells): a target covering less than
+        half of it stays out of the background (5: 40 px on 320 x 256 frames; 9 there lost the
+        drones near the tree line: 55 % instead of 94 % of the training subset's frames).
+    :param local_seed_k / local_seed_min: a seed pixel is above the coarse background by at least
+        ``local_seed_k`` robust sigmas of the frame's residual and ``local_seed_min`` grey levels.
+    :param local_grow_frac: a seed grows into the connected pixels above ``ring + f * (peak - ring)``
+        (``ring`` = median of a ring around it): the motors' hot spots join through the warm body.
+    :param local_min_contrast: peak minus ring median, grey levels.
+    :param local_max_ring_noise: the ring's robust sigma at most this fraction of the contrast (a
+        blob in the tree line or in clouds sits in a ring as busy as itself).
+    :param local_max_activity: a seed is skipped when the coarse background's local activity
+        (median absolute deviation of the cells around it) exceeds this fraction of its peak.
+    :param local_min_area_px: grown blob area, px. :param local_max_seeds: strongest seeds examined.
+    :param local_border_px: blobs within this many px of the frame's edge are rejected (the real
+        clips' encoder leaves a bright last row).
+    :param box_margin_px: ``(w, h)`` px added to the grown box (half on each side) for a truth
+        convention that boxes the airframe beyond its warm pixels (propellers at air temperature,
+        blur). ``(0, 0)``: the simulator's truth boxes its warm parts. :data:`CLIP_BOX_MARGIN_PX`
+        is the real clips' (Svanström labels).
     """
 
     closing_px: int = 5
@@ -133,8 +175,28 @@ class ThermalParams:
     max_border_background_fraction: float = 0.1
     text_max_height_px: int = 22
     merge_gap: float = 0.25
+    method: str = METHOD_YEN
+    local_cells: int = 40
+    local_median_cells: int = 5
+    local_seed_k: float = 5.0
+    local_seed_min: float = 14.0
+    local_grow_frac: float = 0.12
+    local_min_contrast: float = 20.0
+    local_max_ring_noise: float = 0.25
+    local_max_activity: float = 0.15
+    local_min_area_px: int = 4
+    local_max_seeds: int = 8
+    local_border_px: int = 4
+    box_margin_px: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"expected method in {', '.join(METHODS)}, found {self.method!r}")
+        if self.local_median_cells < 3 or self.local_median_cells % 2 == 0:
+            raise ValueError(f"expected an odd local_median_cells >= 3, found {self.local_median_cells}")
+        if not 0.0 < self.local_grow_frac < 1.0 or self.local_cells < 3 or self.local_max_seeds < 1:
+            raise ValueError(f"expected 0 < local_grow_frac < 1, local_cells >= 3, local_max_seeds >= 1, found "
+                             f"{self.local_grow_frac}, {self.local_cells}, {self.local_max_seeds}")
         if not 0.0 <= self.core_weight <= 1.0 or not 0.0 <= self.max_static_fraction <= 1.0 \
                 or not 0.0 <= self.max_background_fraction <= 1.0:
             raise ValueError(f"expected core_weight, max_static_fraction and max_background_fraction in [0, 1], "
@@ -144,6 +206,18 @@ class ThermalParams:
         if self.closing_px < 0 or self.min_area_px < 1 or self.max_area_px < self.min_area_px:
             raise ValueError(f"expected closing_px >= 0 and 1 <= min_area_px <= max_area_px, found "
                              f"{self.closing_px}, {self.min_area_px}, {self.max_area_px}")
+
+
+def clip_params() -> "ThermalParams":
+    """The configuration for outdoor video with a moving camera (the real Svanström clips).
+
+    Tuned on the training clips only (:mod:`uav_replay.app.clips` split): contrast >= 100 and
+    area <= 600 px, because the drones' accepted blobs there have contrast 137-190 and area 13-206
+    px (5th-95th percentile) where half of the negatives' (birds, airplanes, helicopters) have a
+    contrast under 112 or an area over 182 px; on a 26-clip training subset this keeps 94.0 % of
+    the labelled frames at IoU >= 0.3 and halves the negatives' boxed frames (76 % -> 50 %).
+    """
+    return ThermalParams(method=METHOD_LOCAL, box_margin_px=CLIP_BOX_MARGIN_PX, local_min_contrast=100.0, max_area_px=600)
 
 
 @dataclass(frozen=True, slots=True)
@@ -675,6 +749,8 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
         r = np.asarray(roi_xyxy, np.float64).reshape(4)
         x1, y1 = int(np.clip(r[0], 0, W - 1)), int(np.clip(r[1], 0, H - 1))
         roi = np.array([x1, y1, int(np.clip(r[2], x1 + 1, W)), int(np.clip(r[3], y1 + 1, H))], np.int64)
+    if params.method == METHOD_LOCAL:
+        return _detect_local(img, roi, params, static, background)
     ox, oy = int(roi[0]), int(roi[1])
     sub = img[oy:int(roi[3]), ox:int(roi[2])]
     if not sub.flags.c_contiguous:
@@ -841,6 +917,180 @@ def detect_thermal(image_u8: np.ndarray, *, params: ThermalParams = ThermalParam
         boxes_a, scores_a = merge_near_boxes(boxes_a, scores_a, gap=params.merge_gap, min_gap_px=params.closing_px)
     order = np.argsort(-scores_a, kind="stable")
     return result(tuple(cands), boxes_a[order], scores_a[order], None)
+
+
+def _detect_local(img: np.ndarray, roi: np.ndarray, params: ThermalParams, static: StaticHeatModel | None,
+                  background: ThermalBackground | None) -> ThermalResult:
+    """The local-contrast method (``ThermalParams.method == "local"``) in the window ``roi``.
+
+    1. Coarse background: the window averaged into cells of ``W / local_cells`` px (``W`` the
+       frame's width, so the cells do not depend on the window), a ``local_median_cells`` median on them
+       (robust to a target covering a few cells), bilinearly upsampled. Seeds: pixels above it by
+       ``max(local_seed_k * sigma, local_seed_min)``, ``sigma`` the window's robust residual std.
+       Seeds whose cells are busy (trees, clouds: ``local_max_activity``) are skipped before any
+       per-blob work; the ``local_max_seeds`` strongest are examined.
+    2. Growth, per seed: in a window 1.5x its size plus 4 px, the ring (2 px border) median is the
+       local background; the blob is the connected pixels above ``ring + local_grow_frac * (peak -
+       ring)`` that touch the seed; the window doubles (at most twice) while the blob reaches its edge.
+    3. Checks: contrast, ring noise (clutter), area, aspect, the frame's border, a row of glyphs
+       (``text_row_min``), the :class:`StaticHeatModel` and :class:`ThermalBackground` when given;
+       seeds that grew into one blob give one box, and accepted boxes within ``merge_gap`` of each
+       other (a close drone's motors beside its body) one union box.
+    4. The box grows by ``box_margin_px`` (the labelled airframe beyond the warm pixels).
+    """
+    H, W = img.shape
+    ox, oy, ex, ey = (int(v) for v in roi)
+    sub = img[oy:ey, ox:ex]
+    sh, sw = sub.shape
+    f = max(int(round(W / params.local_cells)), 2)
+    gw, gh = max(sw // f, 3), max(sh // f, 3)
+    small = cv2.resize(sub, (gw, gh), interpolation=cv2.INTER_AREA)
+    k = params.local_median_cells
+    med = cv2.medianBlur(small, k)
+    activity = cv2.medianBlur(cv2.absdiff(small, med), k)
+    bg = cv2.resize(med, (sw, sh), interpolation=cv2.INTER_LINEAR)
+    resid = cv2.subtract(sub, bg)  # saturating: only warmer than the background
+    d = sub[::4, ::4].astype(np.int16) - bg[::4, ::4]
+    dm = np.median(d)
+    sigma = 1.4826 * float(np.median(np.abs(d - dm))) + 0.5
+    thr = int(min(max(params.local_seed_k * sigma, params.local_seed_min), 254))
+    seed = (resid > thr).view(np.uint8)
+    grown = np.zeros_like(seed)
+    hist = cv2.calcHist([np.ascontiguousarray(sub[::2, ::2])], [0], None, [256], [0, 256]).reshape(256).astype(np.int64)
+    bg_fit = background.fit(img) if background is not None else None
+    n, lab, st, cen = cv2.connectedComponentsWithStats(seed, connectivity=8)
+    e = params.local_border_px
+    max_area = min(params.max_area_px, params.max_area_fraction * H * W)
+    order: list[int] = []
+    if n > 1:
+        ys, xs = np.nonzero(seed)
+        ls = lab[ys, xs]
+        peak = np.zeros(n, np.float64)
+        np.maximum.at(peak, ls, resid[ys, xs])
+        cy = np.clip((cen[1:, 1] * gh / sh).astype(int), 0, gh - 1)
+        cx = np.clip((cen[1:, 0] * gw / sw).astype(int), 0, gw - 1)
+        gx, gy = st[1:, 0] + ox, st[1:, 1] + oy
+        ok = ((activity[cy, cx] < params.local_max_activity * peak[1:]) & (st[1:, 2] * st[1:, 3] <= max_area)
+              & (gx >= e) & (gy >= e) & (gx + st[1:, 2] <= W - e) & (gy + st[1:, 3] <= H - e))
+        idx = np.flatnonzero(ok) + 1
+        order = idx[np.argsort(-peak[idx], kind="stable")][:params.local_max_seeds].tolist()
+        big = np.flatnonzero(st[1:, 4] > max_area) + 1  # recorded, not examined
+    else:
+        big = np.zeros(0, np.int64)
+    nan = float("nan")
+    cands: list[BlobCandidate] = [
+        BlobCandidate(np.array([st[i, 0] + ox, st[i, 1] + oy, st[i, 0] + st[i, 2] + ox, st[i, 1] + st[i, 3] + oy], float),
+                      int(st[i, 4]), nan, nan, nan, nan, 0, 0.0, (REJECT_AREA_LARGE,), nan, nan, nan) for i in big]
+    cells = static.static_cells() if static is not None else None
+    sc = static.params.stride_px if static is not None else 1
+    pending: list[tuple[np.ndarray, int, float, float, float, float, list[str], float, float, float]] = []
+    acc: list[tuple[np.ndarray, float]] = []
+    nan = float("nan")
+    mx, my = (float(v) for v in params.box_margin_px)
+    for i in order:
+        x, y, w, h = (int(v) for v in st[i, :4])
+        m = max(w, h) // 2 + 4
+        for _ in range(3):
+            x1, y1, x2, y2 = max(x - m, 0), max(y - m, 0), min(x + w + m, sw), min(y + h + m, sh)
+            win = sub[y1:y2, x1:x2]
+            ring = np.concatenate([win[:2].ravel(), win[-2:].ravel(), win[2:-2, :2].ravel(), win[2:-2, -2:].ravel()])
+            ring_med = float(np.median(ring))
+            in_seed = lab[y1:y2, x1:x2] == i
+            top = float(win[in_seed].max())
+            if top <= ring_med:
+                break
+            level = ring_med + params.local_grow_frac * (top - ring_med)
+            n2, l2, s2, _ = cv2.connectedComponentsWithStats((win > level).view(np.uint8), connectivity=8)
+            js = np.unique(l2[in_seed])
+            js = js[js > 0]
+            bx1, by1 = int(s2[js, 0].min()), int(s2[js, 1].min())
+            bx2, by2 = int((s2[js, 0] + s2[js, 2]).max()), int((s2[js, 1] + s2[js, 3]).max())
+            reaches = ((bx1 == 0 < x1) or (by1 == 0 < y1) or (bx2 == x2 - x1 and x2 < sw) or (by2 == y2 - y1 and y2 < sh))
+            if not reaches or (bx2 - bx1) * (by2 - by1) > max_area:
+                break
+            m *= 2
+        if top <= ring_med:
+            continue
+        blob = np.isin(l2[by1:by2, bx1:bx2], js)
+        grown[y1 + by1:y1 + by2, x1 + bx1:x1 + bx2] |= blob.view(np.uint8)
+        bw, bh = bx2 - bx1, by2 - by1
+        area = int(blob.sum())
+        box = np.array([x1 + bx1 + ox, y1 + by1 + oy, x1 + bx2 + ox, y1 + by2 + oy], np.float64)
+        contrast = top - ring_med
+        noise = 1.4826 * float(np.median(np.abs(ring.astype(np.float64) - ring_med)))
+        inside = win[by1:by2, bx1:bx2][blob]
+        core = float(np.clip((top - float(np.median(inside))) / max(contrast, 1.0), 0.0, 1.0))
+        reasons: list[str] = []
+        if contrast < params.local_min_contrast:
+            reasons.append(REJECT_CONTRAST)
+        if noise > params.local_max_ring_noise * contrast:
+            reasons.append(REJECT_CLUTTER)
+        if area < params.local_min_area_px:
+            reasons.append(REJECT_AREA_SMALL)
+        if area > max_area:
+            reasons.append(REJECT_AREA_LARGE)
+        aspect = max(bw / bh, bh / bw)
+        if aspect > params.max_aspect:
+            reasons.append(REJECT_ASPECT)
+        if box[0] < e or box[1] < e or box[2] > W - e or box[3] > H - e:
+            reasons.append(REJECT_BORDER)
+        static_fraction = 0.0
+        if cells is not None:
+            gx0, gy0 = int(box[0]), int(box[1])
+            jx0, iy0 = -(-gx0 // sc), -(-gy0 // sc)
+            sb = blob[iy0 * sc - gy0::sc, jx0 * sc - gx0::sc]
+            if sb.any():
+                cs = cells[iy0:iy0 + sb.shape[0], jx0:jx0 + sb.shape[1]]
+                static_fraction = float((cs & sb[:cs.shape[0], :cs.shape[1]]).sum()) / int(sb.sum())
+            if static_fraction > params.max_static_fraction:
+                reasons.append(REJECT_STATIC)
+        background_fraction = 0.0
+        if bg_fit is not None and not reasons:
+            gx0, gy0 = int(box[0]), int(box[1])
+            background_fraction = background.background_fraction(img, bg_fit, blob, gx0, gy0)
+            if background_fraction > params.max_background_fraction:
+                part = background.novel_box(img, bg_fit, blob, gx0, gy0)
+                if part is not None and min(part[2] - part[0], part[3] - part[1]) >= 2:
+                    box = part  # a target in front of a fixture: keep the part that is new
+                else:
+                    reasons.append(REJECT_BACKGROUND)
+        pending.append((box, area, float(area / float(bw * bh)), aspect, contrast, noise, reasons, core,
+                        static_fraction, background_fraction))
+    # Seeds that grew into one blob: keep the first (strongest) of overlapping boxes.
+    kept: list[int] = []
+    for k, pb in enumerate(pending):
+        b = pb[0]
+        if not any(b[0] < pending[q][0][2] and pending[q][0][0] < b[2] and b[1] < pending[q][0][3]
+                   and pending[q][0][1] < b[3] for q in kept):
+            kept.append(k)
+    pending = [pending[k] for k in kept]
+    rows = _text_row_counts(np.array([pb[0] for pb in pending], np.float64).reshape(-1, 4), params.text_max_height_px)
+    acc_b: list[np.ndarray] = []
+    acc_s: list[float] = []
+    for (box, area, fill, aspect, contrast, noise, reasons, core, sfr, bfr), row in zip(pending, rows):
+        if row >= params.text_row_min:
+            reasons.append(REJECT_TEXT_ROW)
+        score = 0.0
+        if not reasons:
+            clean = 1.0 - 0.5 * min(noise / max(contrast, 1.0) / params.local_max_ring_noise, 1.0)
+            base = float(np.clip(contrast / 100.0, 0.05, 1.0) * clean * (0.6 + 0.4 * min(area / 30.0, 1.0)))
+            score = base * (1.0 - params.core_weight + params.core_weight * core)
+            acc_b.append(box)
+            acc_s.append(score)
+        cands.append(BlobCandidate(box, area, fill, aspect, contrast, nan, int(row), score, tuple(reasons), core, sfr,
+                                   bfr))
+    if acc_b:
+        boxes, scores = np.array(acc_b), np.array(acc_s)
+        if params.merge_gap > 0 and len(boxes) > 1:
+            boxes, scores = merge_near_boxes(boxes, scores, gap=params.merge_gap, min_gap_px=params.closing_px)
+        boxes = boxes + np.array([-mx / 2, -my / 2, mx / 2, my / 2])
+        o = np.argsort(-scores, kind="stable")
+        boxes, scores = boxes[o], scores[o]
+    else:
+        boxes, scores = np.zeros((0, 4), np.float64), np.zeros(0)
+    best = boxes[0].copy() if len(boxes) else None
+    return ThermalResult(hist, thr, -1, float(seed.mean()), seed, grown, roi, tuple(cands), boxes, scores, best,
+                         float(scores[0]) if len(scores) else 0.0, None, None, bg_fit)
 
 
 def merge_near_boxes(boxes_xyxy_px: np.ndarray, scores: np.ndarray, *, gap: float,
