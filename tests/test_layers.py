@@ -118,9 +118,12 @@ def test_imports_point_down() -> None:
 
 
 def test_root_modules_import_nothing_of_ours() -> None:
+    """The root's modules import no package of ours; ``outputs`` (atomic output files) may raise
+    the typed errors of ``errors``, which imports nothing of ours."""
     for f in PKG.glob("*.py"):
         for mod, _ in _imports(f):
-            assert _package_of(mod) is None, f"{f.name} imports {mod}"
+            allowed = f.name == "outputs.py" and mod in ("uav_replay.errors", "uav_replay")
+            assert _package_of(mod) is None or allowed, f"{f.name} imports {mod}"
 
 
 def test_no_import_cycles() -> None:

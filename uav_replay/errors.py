@@ -38,6 +38,21 @@ class OutputExistsError(UavReplayError):
     exit_code = 4
 
 
+class OutputWriteError(UavReplayError):
+    """An output could not be written: its file system is full, its folder was removed or refuses
+    the write, the file size limit was reached, or the Rerun file sink stopped writing. The message
+    names the path, the cause and what was left on disk; nothing incomplete is under the final name."""
+
+    exit_code = 7
+
+
+class OutputBusyError(UavReplayError):
+    """Another process is writing the same output (it holds the lock on ``OUT.partial``); this
+    process wrote nothing."""
+
+    exit_code = 8
+
+
 class MissingStreamError(UavReplayError):
     """The recording lacks a stream the command cannot do without (e.g. no camera for ``run``)."""
 

@@ -8,12 +8,13 @@ from a finished run and tested without running perception.
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from uav_replay.outputs import atomic_save, atomic_write_bytes, write_error
 
 # The paper's own figures (Table III: detection; Table IV: position MAE in mm and % of extent).
 PAPER = {
@@ -54,9 +55,20 @@ class ReportData:
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    atomic_write_bytes(path, data)  # raises OutputWriteError naming the path and the cause
+
+
+def _savefig(fig, path: Path, **kw) -> None:
+    """A plot under a temporary name, renamed when complete (never a half PNG under its name)."""
+    atomic_save(path, lambda tmp: fig.savefig(tmp, **kw))
+
+
+def _folder(out: Path) -> Path:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise write_error(out, e) from None
+    return out
 
 
 def _fmt(v: Any, spec: str = ".1f") -> str:
@@ -177,7 +189,7 @@ def _position_plots(data: ReportData, out_dir: Path, tt: np.ndarray, tm: np.ndar
     fig.suptitle("Position per axis vs VICON truth (world frame)")
     fig.tight_layout()
     written.append(out_dir / "position_xyz.png")
-    fig.savefig(written[-1], dpi=110)
+    _savefig(fig, written[-1], dpi=110)
 
     fig = _figure(figsize=(8, 6.5))
     ax = fig.add_subplot(projection="3d")
@@ -194,7 +206,7 @@ def _position_plots(data: ReportData, out_dir: Path, tt: np.ndarray, tm: np.ndar
     ax.set_title("Trajectory: truth and estimates")
     fig.tight_layout()
     written.append(out_dir / "trajectory_3d.png")
-    fig.savefig(written[-1], dpi=110)
+    _savefig(fig, written[-1], dpi=110)
 
     fig = _figure(figsize=(10, 7))
     axes = fig.subplots(3, 1, sharex=True)
@@ -210,7 +222,7 @@ def _position_plots(data: ReportData, out_dir: Path, tt: np.ndarray, tm: np.ndar
     fig.suptitle("Position error over time (estimate - truth)")
     fig.tight_layout()
     written.append(out_dir / "error_time.png")
-    fig.savefig(written[-1], dpi=110)
+    _savefig(fig, written[-1], dpi=110)
 
     return written
 
@@ -249,7 +261,7 @@ def _check_timing_plot(check_series: dict[str, dict[str, np.ndarray]], out_dir: 
     for c in (0, 1):
         axes[-1, c].set_xlabel("time (s)", fontsize=8)
     path = out_dir / "check_timing.png"
-    fig.savefig(path, dpi=100)
+    _savefig(fig, path, dpi=100)
     return path
 
 
@@ -259,8 +271,7 @@ def write_report(data: ReportData, out_dir: str | Path, *, plots: bool = True) -
     Each file is written under a temporary name and renamed, so an interrupted run keeps any
     earlier report intact.
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = _folder(Path(out_dir))
     files = {"json": out / "report.json", "md": out / "report.md"}
     _atomic_write(files["json"], json.dumps(data.summary, indent=2, default=_json_default).encode())
     _atomic_write(files["md"], markdown(data.summary).encode())
@@ -272,8 +283,7 @@ def write_report(data: ReportData, out_dir: str | Path, *, plots: bool = True) -
 def write_plots(data: ReportData, out_dir: str | Path) -> dict[str, Path]:
     """Only the PNG plots (they need the series, not the summary): ``run`` draws them while the
     Rerun sink is still writing the recording's tail, then writes the summary files."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = _folder(Path(out_dir))
     return {p.stem: p for p in _plots(data, out)}
 
 

@@ -1,14 +1,18 @@
 """One whole review run as a library call: source -> check -> runner -> Rerun sink -> report.
 
 ``run_recording`` is what ``uav-replay run``, ``demo`` and ``batch`` call. It writes the ``.rrd``
-under a temporary name and renames it when complete; an interrupt (KeyboardInterrupt, which the
-CLI also raises on SIGTERM) stops the replay, but the part done so far is still finished into a
-valid ``.rrd`` and report.
+under a temporary name (locked: a second writer of the same output is refused) and renames it
+when complete; an interrupt (KeyboardInterrupt, which the CLI also raises on SIGTERM) stops the
+replay, but the part done so far is still finished into a valid ``.rrd`` and report. A write that
+fails (the Rerun sink's included, whose errors the SDK does not raise: ``viz.rrd.FileSink``
+watches it) ends the run within seconds with :class:`~uav_replay.errors.OutputWriteError`, and
+what it leaves is removed or named in the message.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -16,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from uav_replay.app.runner import Runner, RunParams
+from uav_replay.errors import OutputWriteError
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,7 +90,43 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
     :param rate: 1.0 paces frames in real time; 0 runs as fast as possible.
     :param motion: estimate each camera's (and the lidar's) clock offset to VICON from motion
         (``check --motion``) and apply it before evaluating; configured offsets still win.
+    :raises OutputBusyError: another process is writing ``outputs.rrd``.
+    :raises OutputWriteError: an output could not be written (full disk, folder removed, ...): the
+        ``.rrd.partial`` is removed, so is a report folder this run created (unless the ``.rrd`` was
+        complete by then); nothing incomplete is left under a final name.
     """
+    guard = _OutputGuard(outputs.report_dir)
+    try:
+        return _run_recording(paths, params=params, outputs=outputs, config_path=config_path, rate=rate,
+                              progress=progress, detector=detector, motion=motion, guard=guard)
+    except BaseException as e:
+        guard.abort(e)
+        raise
+
+
+class _OutputGuard:
+    """What a run has opened for writing, so that any error (or a second interrupt) stops the
+    sink within a bounded time and leaves nothing that looks finished."""
+
+    def __init__(self, report_dir: Path | None) -> None:
+        self.sink = None  # the rrd.FileSink, once opened
+        self.new_report_dir = report_dir if report_dir is not None and not report_dir.exists() else None
+        self.rrd: Path | None = None  # set once the .rrd is complete under its final name
+
+    def abort(self, error: BaseException) -> None:
+        left = self.sink.abort() if self.sink is not None and self.rrd is None else ""
+        if self.new_report_dir is not None and self.rrd is None:  # this run made it: nothing in it is kept
+            shutil.rmtree(self.new_report_dir, ignore_errors=True)
+        if isinstance(error, OutputWriteError):
+            extra = left if left and left not in str(error) else ""
+            if self.rrd is not None:
+                extra = f"the recording itself is complete: {self.rrd}"
+            if extra:
+                error.args = (f"{error}; {extra}",)
+
+
+def _run_recording(paths, *, params: RunParams, outputs: RunOutputs, config_path: str | None, rate: float,
+                   progress: bool, detector: Any, motion: bool, guard: _OutputGuard) -> RunResult:
     from tqdm import tqdm
 
     from uav_replay.replay.check import check_recording
@@ -128,13 +169,11 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
                                  and m.precision_ns <= 5e6} for k, m in offsets.items()}
         runner = Runner(src, params=params, detector=detector, clock=clock)
         rec = rrd.new_recording(recording_id=f"uav-replay:{Path(name).name}")
-        tmp = None
         if outputs.serve_url is not None:
             rec.connect_grpc(outputs.serve_url, default_blueprint=review_blueprint())
         elif outputs.rrd is not None:
-            tmp = outputs.rrd.with_name(outputs.rrd.name + ".partial")
-            rrd.save(rec, tmp, review_blueprint())
-        logger = ReviewLogger(rec, runner, images=outputs.images)
+            guard.sink = rrd.save(rec, outputs.rrd, review_blueprint())  # into OUT.rrd.partial, locked
+        logger = ReviewLogger(rec, runner, images=outputs.images, sink=guard.sink)
         sink = outputs.serve_url is not None or outputs.rrd is not None  # False: perception only (benchmarks)
         t0 = src.start_ns or 0
         logger.log_problems([p.to_json() for p in check.problems], t0)
@@ -171,14 +210,18 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
         finally:
             bar.close()
         plots: dict[str, Path] = {}
+        if guard.sink is not None:
+            guard.sink.check()  # a sink that failed meanwhile ends the run here, before any plot
+        if interrupted:  # end soon: the sink first (bounded; a failed one surfaces here), then the plots
+            logger.finish()
         if outputs.report_dir is not None:
             # The sink encodes and writes on its own threads, seconds behind a fast replay such as
             # --passthrough: drawing the plots before the logger's finish (which waits for the
             # sink to confirm everything) overlaps the two.
             runner.report.check_series = _check_series(check)
             plots = write_plots(runner.report, outputs.report_dir)
-        logger.finish()
-        rec.flush()
+        if not interrupted:
+            logger.finish()  # bounded: a failed file sink raises OutputWriteError here at the latest
         warnings = list(src.warnings)
         stamps = src.stamps
         summary = runner.summary(recording=name, check={"passed": check.passed,
@@ -190,13 +233,9 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
             summary["motion_offsets"] = motion_report
     rec_s = 0.0 if t_first is None or last_t is None else (last_t - t_first) / 1e9
     rrd_path = None
-    if tmp is not None:
-        del rec, logger  # the file sink finishes when the stream is dropped
-        import gc
-
-        gc.collect()
-        os.replace(tmp, outputs.rrd)
-        rrd_path = outputs.rrd
+    if guard.sink is not None:  # the footer (bounded), then the rename into place
+        rrd_path = guard.rrd = guard.sink.close()
+    del rec, logger
     wall = time.perf_counter() - t_wall
     summary["wall_s"] = wall
     summary["recording_s"] = rec_s

@@ -6,19 +6,37 @@ name so ``uav-replay info`` never pays for torch or rerun.
 
 Exit codes (README "Exit codes"): 0 ok; 1 check failed / internal error; 2 bad arguments or
 unusable input; 3 lossy recovery; 4 output exists (use --force); 5 a required stream is missing;
-6 detector weights unusable; 130 interrupted (Ctrl-C / SIGTERM).
+6 detector weights unusable; 7 an output could not be written (full disk, folder removed,
+permission denied, file size limit); 8 another process is writing the same output;
+130 interrupted (Ctrl-C / SIGTERM).
+
+Ending is bounded (issue #20): a signal arms a deadline (``INTERRUPT_GRACE_S``) after which the
+process ends with one line even if the main thread is stuck in native code (the signal is seen
+through ``signal.set_wakeup_fd``, which the C handler writes whatever the main thread does), and a
+process holding a failed Rerun sink ends with ``os._exit`` (rerun-sdk 0.41 would block forever
+dropping it at shutdown). SIGXFSZ is ignored so that a file size limit is a write error (EFBIG)
+with a message, not a core dump.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import logging
+import os
 import signal
 import sys
+import threading
+import time
 
 from uav_replay import __version__
-from uav_replay.errors import EXIT_INTERRUPTED, UavReplayError
+from uav_replay.errors import EXIT_INTERRUPTED, OutputWriteError, UavReplayError
+from uav_replay.outputs import cause_text, hard_exit, open_partials, set_exit_prefix
+
+INTERRUPT_GRACE_S = 8.0  # from Ctrl-C / SIGTERM to the end of the process, whatever it is doing
+# errno of an OSError that reached main() uncaught and is still an output fault, not a bug
+_WRITE_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS)
 
 COMMANDS = {
     "demo": "uav_replay.cli.demo",
@@ -60,6 +78,47 @@ def _sigterm(signum, frame):  # turn SIGTERM into the same path as Ctrl-C
     raise KeyboardInterrupt
 
 
+def _arm_interrupt_deadline(command: str):
+    """After the first SIGINT / SIGTERM, end the process within ``INTERRUPT_GRACE_S`` whatever it
+    does; returns a function that disarms it (None where signals cannot be watched: not the main thread)."""
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+    try:
+        previous = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+    except ValueError:  # not the main thread
+        os.close(r)
+        os.close(w)
+        return None
+
+    def watch() -> None:
+        while True:
+            try:
+                data = os.read(r, 64)
+            except OSError:
+                return
+            if not data:
+                return  # disarmed
+            if signal.SIGINT in data or signal.SIGTERM in data:
+                break
+        time.sleep(INTERRUPT_GRACE_S)
+        left = ", ".join(map(str, open_partials())) or "no partial file"
+        hard_exit(f"interrupted; the outputs could not be finished within {INTERRUPT_GRACE_S:.0f} s of the "
+                  f"signal (left incomplete: {left})", EXIT_INTERRUPTED)
+
+    threading.Thread(target=watch, name="uav-replay-interrupt-deadline", daemon=True).start()
+
+    def disarm() -> None:
+        signal.set_wakeup_fd(previous)
+        os.close(w)  # the watch thread's read returns b"" and it ends
+
+    return disarm
+
+
+def _sink_abandoned() -> bool:
+    rrd = sys.modules.get("uav_replay.viz.rrd")  # loaded only by commands that write a .rrd
+    return rrd is not None and rrd.abandoned()
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     only = next((a for a in argv if not a.startswith("-")), None)
@@ -69,20 +128,49 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    set_exit_prefix(f"uav-replay {args.command}: ")
+    # The Rerun SDK's own log would add its lines to ours for every fault we report (``Failed to
+    # write ... os error 28``, ``Sender has been blocked ...``); RUST_LOG=warn shows them again.
+    os.environ.setdefault("RUST_LOG", "off")
     previous = signal.signal(signal.SIGTERM, _sigterm)
+    previous_xfsz = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a file size limit: EFBIG, not a core dump
+    disarm = _arm_interrupt_deadline(args.command)
+    code = 1
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
     except UavReplayError as e:
         print(f"uav-replay {args.command}: error: {e}", file=sys.stderr)
-        return e.exit_code
+        code = e.exit_code
     except KeyboardInterrupt:
         print(f"uav-replay {args.command}: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        code = EXIT_INTERRUPTED
     except BrokenPipeError:
-        return 0
+        code = 0
+    except OSError as e:  # a write fault no command turned into OutputWriteError: still one line
+        if e.errno not in _WRITE_ERRNOS:
+            raise
+        where = e.filename or "an output"
+        print(f"uav-replay {args.command}: error: cannot write {where}: {cause_text(e, where)}", file=sys.stderr)
+        code = OutputWriteError.exit_code
     finally:  # a SIGTERM after the work is done must not become a KeyboardInterrupt in the shutdown
         if previous is not None:  # None: the previous handler was not installed from Python
             signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGXFSZ, previous_xfsz)
+        if disarm is not None:
+            disarm()
+    if _sink_abandoned():  # the interpreter's shutdown would block forever dropping it
+        hard_exit_quietly(code)
+    return code
+
+
+def hard_exit_quietly(code: int) -> None:
+    """End now with ``code``; everything to say was said."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:  # noqa: BLE001 - ending regardless
+            pass
+    os._exit(code)
 
 
 if __name__ == "__main__":

@@ -8,12 +8,10 @@ exits 130.
 from __future__ import annotations
 
 import argparse
-import os
-import sys
-import time
 from pathlib import Path
 
 from uav_replay.errors import OutputExistsError, UsageError
+from uav_replay.outputs import check_writable
 
 
 def register(subparsers) -> None:
@@ -92,26 +90,6 @@ def params_from_args(args: argparse.Namespace):
                    modality=replace(ModalityParams(), iso_threshold=args.iso_threshold, band_iso=band))
 
 
-def _check_writable(path: Path) -> None:
-    """Fail before any work when ``path`` cannot be written (earlier outputs stay untouched);
-    creates nothing (a probe file in the nearest existing folder is removed at once).
-
-    :raises UsageError: a file where a folder should be, or a folder that refuses a probe file.
-    """
-    parent = path.parent
-    while not parent.exists() and parent != parent.parent:
-        parent = parent.parent
-    if not parent.is_dir():
-        raise UsageError(f"cannot write {path}: expected a folder at {parent}, found a file")
-    probe = parent / f".{path.name}.{os.getpid()}.probe"
-    try:
-        with open(probe, "wb") as f:
-            f.write(b"x")
-        probe.unlink()
-    except OSError as e:
-        raise UsageError(f"cannot write {path}: {e.strerror or e}") from None
-
-
 def run(args: argparse.Namespace) -> int:
     from uav_replay.app.session import RunOutputs, run_recording
 
@@ -123,9 +101,9 @@ def run(args: argparse.Namespace) -> int:
         raise OutputExistsError(f"{out} exists; pass --force to overwrite it")
     params = params_from_args(args)
     if not args.serve:
-        _check_writable(out)
+        check_writable(out)
     if report_dir is not None:
-        _check_writable(report_dir / "report.json")
+        check_writable(report_dir / "report.json")
     outputs = RunOutputs(rrd=None if args.serve else out, report_dir=report_dir,
                          serve_url=args.serve_url if args.serve else None, images=not args.no_images)
     result = run_recording(rec_paths, params=params, outputs=outputs, config_path=args.config, rate=args.rate,

@@ -19,6 +19,7 @@ class ReviewLogger:
     """Stateful logger for one run: static calibration once, then every frame.
 
     :param images: log camera images (False = boxes and trajectories only: a tiny ``.rrd``).
+    :param sink: the recording's :class:`~uav_replay.viz.rrd.FileSink` (None: another sink).
 
     Per-frame data is buffered and sent as columns (:class:`uav_replay.viz.rrd.Columns`, far cheaper
     than one ``log`` per entity per frame); :meth:`finish` sends the rest and must be called.
@@ -26,11 +27,11 @@ class ReviewLogger:
     what the viewer displays at any time is the same, the row per empty entity per frame is not.
     """
 
-    def __init__(self, rec, rig: RigCalibration, *, images: bool = True) -> None:
+    def __init__(self, rec, rig: RigCalibration, *, images: bool = True, sink: rrd.FileSink | None = None) -> None:
         self.rec = rec
         self.rig = rig
         self.images = images
-        self.cols = rrd.Columns(rec)
+        self.cols = rrd.Columns(rec, sink=sink)  # sink: its write faults are raised by the logging calls
         self._shown: set[str] = set()  # entities whose latest logged value is non-empty
         self._static_done: set[str] = set()
         self._rig_done = False

@@ -7,7 +7,9 @@ boxes, points and scalars are logged at the time set by :func:`set_frame_time`.
 
 from __future__ import annotations
 
+import os
 import threading
+import time
 from pathlib import Path
 from typing import Sequence
 
@@ -15,6 +17,8 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 
+from uav_replay.errors import OutputWriteError
+from uav_replay.outputs import PartialLock, hard_exit, why_stalled
 from uav_replay.viz import paths
 
 APP_ID = "uav-replay"
@@ -199,17 +203,20 @@ class Columns:
     The SDK encodes and writes on its own threads, and a fast replay (``--passthrough``) produces
     faster than they write: a send that leaves more than ``max_pending_bytes`` of blobs unwritten
     waits (:class:`_SinkWatch`). Without that the backlog grows with the recording's length
-    (passthrough of the 60 s default recording peaked at 906 MB; ~420 MB with it).
+    (passthrough of the 60 s default recording peaked at 906 MB; ~420 MB with it). With ``sink``
+    (the :class:`FileSink` of ``rec``), a failed file sink is raised as
+    :class:`~uav_replay.errors.OutputWriteError` by the next row or send.
     """
 
     def __init__(self, rec: rr.RecordingStream, *, max_rows: int = 4096, max_bytes: int = 4_000_000,
-                 max_pending_bytes: int = 96_000_000) -> None:
+                 max_pending_bytes: int = 96_000_000, sink: "FileSink | None" = None) -> None:
         self.rec = rec
+        self.sink = sink
         self.max_rows = max_rows
         self.max_bytes = max_bytes
         self.max_pending_bytes = max_pending_bytes
         self.sink_waits = 0  # times a send waited for the sink
-        self._watch = _SinkWatch(rec)
+        self._watch = _SinkWatch(rec, sink)
         self._rows: dict[tuple[str, type, str | None], _Rows] = {}
         self._n = 0
         self._t_ns = 0
@@ -231,6 +238,8 @@ class Columns:
         self._row(path, archetype, int(n), components)
 
     def _row(self, path: str, archetype: type, n: int | None, components: dict) -> None:
+        if self.sink is not None and self.sink.fault is not None:  # found by the watch thread
+            self.sink.raise_fault()
         key = (path, archetype, self._modality)
         rows = self._rows.get(key)
         if rows is None:
@@ -266,16 +275,21 @@ class Columns:
         self._sent(nbytes)
 
     def close(self) -> None:
-        """:meth:`flush`, then wait until nothing of this object holds the recording any more
-        (the file sink finishes the ``.rrd`` when the last reference to it goes)."""
+        """:meth:`flush`, then wait until the sink confirmed every row (bounded: a failed file
+        sink raises :class:`~uav_replay.errors.OutputWriteError`); :meth:`FileSink.close` then
+        finishes the ``.rrd``."""
         self.flush()
         self._watch.join()
 
     def _sent(self, nbytes: int) -> None:
+        if self.sink is not None:
+            self.sink.check()
         if nbytes and self._watch.add(nbytes, self.max_pending_bytes):
             self.sink_waits += 1
 
     def _send(self, key: tuple[str, type, str | None], rows: "_Rows") -> None:
+        if self.sink is not None:  # never hand data to a sink known to be dead: the send may block
+            self.sink.check()
         path, archetype, modality = key
         stamps = np.asarray(rows.t_ns, np.int64).astype("datetime64[ns]")
         indexes = [rr.TimeColumn(paths.TIMELINE_TIME, timestamp=stamps)]
@@ -292,60 +306,253 @@ class Columns:
 
 
 class _SinkWatch:
-    """Bounds the SDK's backlog without draining it.
+    """Bounds the SDK's backlog without draining it, and never waits without a bound.
 
-    A thread calls ``rec.flush()`` over and over while bytes are unconfirmed; each return proves
-    that everything sent before that call is written. A sender waits only while more than the
-    bound is unconfirmed, so the sink never runs dry. (Waiting in the sender with ``rec.flush()``
-    itself drained the pipeline at every wait: the main thread idled while the sink finished,
-    ~1 s of the 60 s recording's passthrough.) The thread ends when it has caught up, so it holds
-    the recording only while there is something to confirm.
+    A thread calls ``rec.flush(timeout_sec=FLUSH_PROBE_S)`` over and over while bytes are
+    unconfirmed; each return proves that everything sent before that call is written. A sender
+    waits only while more than the bound is unconfirmed, so the sink never runs dry. (Waiting in
+    the sender with ``rec.flush()`` itself drained the pipeline at every wait: the main thread
+    idled while the sink finished, ~1 s of the 60 s recording's passthrough.) The thread ends when
+    it has caught up, so it holds the recording only while there is something to confirm.
+
+    A flush that times out is not a fault by itself (a slow disk): :meth:`FileSink.progress`
+    decides from the file's growth. Without a :class:`FileSink` (a gRPC viewer) a sink that
+    confirms nothing for ``UNKNOWN_SINK_STALL_S`` is the fault. A fault is raised in the sender.
     """
 
-    def __init__(self, rec: rr.RecordingStream) -> None:
+    def __init__(self, rec: rr.RecordingStream, sink: "FileSink | None" = None) -> None:
         self._rec = rec
+        self._sink = sink
         self._cv = threading.Condition()
         self.sent = 0  # blob bytes handed to the SDK
         self.written = 0  # of which confirmed written
+        self.fault: OutputWriteError | None = None
         self._thread: threading.Thread | None = None
+        self._confirmed_at = time.monotonic()
 
     def add(self, nbytes: int, max_pending: int) -> bool:
         """Count ``nbytes`` just sent; wait while more than ``max_pending`` are unconfirmed.
 
         :returns: whether it waited.
+        :raises OutputWriteError: the sink failed (found by the watch thread).
         """
         with self._cv:
             self.sent += nbytes
-            if self._thread is None:
-                self._thread = threading.Thread(target=self._run, name="uav-replay-sink-watch", daemon=True)
-                self._thread.start()
+            self._start()
             waited = False
-            while self.sent - self.written > max_pending:
+            while self.sent - self.written > max_pending and self.fault is None:
                 waited = True
-                self._cv.wait()
+                self._cv.wait(timeout=FLUSH_PROBE_S)  # a timeout: Ctrl-C is seen here too
+            self._raise()
             return waited
+
+    def _start(self) -> None:
+        if self._thread is None and self.fault is None and self.sent != self.written:
+            self._thread = threading.Thread(target=self._run, name="uav-replay-sink-watch", daemon=True)
+            self._thread.start()
+
+    def _raise(self) -> None:
+        if self.fault is not None:
+            if self._sink is not None:
+                self._sink.raise_fault()
+            raise self.fault
 
     def _run(self) -> None:
         while True:
             with self._cv:
                 mark = self.sent
-                if mark == self.written:
+                if mark == self.written or self.fault is not None:
                     self._thread = None
                     return
             try:
-                self._rec.flush()  # the GIL is released while it waits
-            except Exception:  # noqa: BLE001 - the SDK reports its sink's errors; a sender must not wait forever
-                pass
+                self._rec.flush(timeout_sec=FLUSH_PROBE_S)  # the GIL is released while it waits
+                ok = True
+            except RuntimeError:  # "Flush timed out - not all log messages were sent"
+                ok = False
             with self._cv:
-                self.written = mark
+                if ok:
+                    self.written = mark
+                    self._confirmed_at = time.monotonic()
+                    if self._sink is not None:
+                        self._sink.confirmed()
+                elif self._sink is not None:
+                    self.fault = self._sink.progress()
+                elif time.monotonic() - self._confirmed_at > UNKNOWN_SINK_STALL_S:
+                    self.fault = OutputWriteError(f"the Rerun sink confirmed nothing for "
+                                                  f"{UNKNOWN_SINK_STALL_S:.0f} s; stopped waiting for it")
                 self._cv.notify_all()
 
     def join(self) -> None:
-        """Wait until the thread has confirmed everything and let go of the recording."""
-        with self._cv:
-            t = self._thread
-        if t is not None:
-            t.join()
+        """Wait until the thread has confirmed everything and let go of the recording.
+
+        :raises OutputWriteError: the sink failed meanwhile.
+        """
+        while True:
+            with self._cv:
+                t = self._thread
+                self._raise()
+            if t is None:
+                return
+            t.join(timeout=FLUSH_PROBE_S)
+
+
+FLUSH_PROBE_S = 0.5  # each bounded flush; also how often a waiting sender looks at the sink
+UNKNOWN_SINK_STALL_S = 30.0  # a sink with no file to watch (gRPC): this long without a confirmation is a fault
+LAST_RESORT_S = 3.0  # a fault not raised in the main thread within this is ended by hard_exit
+_ABANDONED: list[rr.RecordingStream] = []  # recordings whose file sink failed: never dropped
+
+
+def abandoned() -> bool:
+    """True when this process holds a recording whose file sink failed.
+
+    rerun-sdk 0.41 blocks forever in the drop (and the disconnect, and an unbounded flush) of such
+    a recording, so it is kept referenced here and the process must end with ``os._exit`` (the CLI
+    does) instead of letting the interpreter's shutdown drop it.
+    """
+    return bool(_ABANDONED)
+
+
+class FileSink:
+    """The ``.rrd`` being written: the SDK's file sink on ``OUT.partial`` (locked), watched.
+
+    rerun-sdk 0.41 reports a failed write of its file sink only in its own log (``Failed to write
+    log stream to ...: No space left on device (os error 28)``) and then consumes nothing: a flush
+    times out (``RuntimeError``), and ``disconnect()``, ``flush()`` without a timeout and dropping
+    the recording block forever (measured on a full 20 MB tmpfs: all three still blocked after
+    60 s; the GIL is released meanwhile). So every wait here is bounded, progress is the file's
+    growth, and a file that did not grow for ``stall_s`` while data was pending is a fault whose
+    cause :func:`uav_replay.outputs.why_stalled` finds (name gone, file size limit, free space, a
+    probe write's errno). The name is also checked on every send: a removed folder raises no
+    error at all (the sink writes on into the unlinked file).
+
+    On a fault the ``.partial`` is removed (on a full disk that frees the space; a prefix without
+    the footer is not worth keeping), the recording is abandoned (:func:`abandoned`), and the
+    error is raised in the sending thread; if that thread is itself stuck in the SDK (a send into
+    the dead sink's full channel), :func:`~uav_replay.outputs.hard_exit` ends the process after
+    ``LAST_RESORT_S`` with the same one line.
+    """
+
+    def __init__(self, rec: rr.RecordingStream, path: str | Path, blueprint, *, stall_s: float = 3.0) -> None:
+        self.path = Path(path)
+        self.lock = PartialLock(self.path)  # raises OutputBusyError while another process writes it
+        self.partial = self.lock.partial
+        self.rec = rec
+        self.stall_s = stall_s
+        self.fault: OutputWriteError | None = None
+        self._raised = False
+        self._size = -1
+        self._grew_at = time.monotonic()
+        self._checked_at = 0.0
+        self.left = ""  # what a fault left on disk, in words
+        try:
+            rec.save(self.partial, default_blueprint=blueprint)
+        except Exception:
+            self.lock.discard()
+            raise
+
+    # -- health ------------------------------------------------------------------------------
+    def confirmed(self) -> None:
+        """A flush returned: everything sent so far is written."""
+        self._grew_at = time.monotonic()
+
+    def progress(self) -> OutputWriteError | None:
+        """After a flush timed out: None while the file grows (or for ``stall_s``), else the fault."""
+        if self.fault is not None:
+            return self.fault
+        gone = self.lock.gone()
+        if gone is not None:
+            return self._fail(gone)
+        size = os.fstat(self.lock.fd).st_size if self.lock.fd is not None else 0
+        now = time.monotonic()
+        if size != self._size:
+            self._size, self._grew_at = size, now
+            return None
+        # Not grown over one probe: a visible cause (full, size limit, a refused probe write) is
+        # the fault now; without one, a slow disk gets ``stall_s`` before it is called stuck.
+        cause = why_stalled(self.partial, self.lock.ident)
+        if cause is None and now - self._grew_at < self.stall_s:
+            return None
+        return self._fail(cause or f"the Rerun file sink wrote nothing for {self.stall_s:.0f} s")
+
+    def check(self) -> None:
+        """Raise a fault found by the watch thread; look whether the name is still ours (at most
+        every ``FLUSH_PROBE_S``: a send's cost, not a syscall per row)."""
+        if self.fault is not None:
+            self.raise_fault()
+        now = time.monotonic()
+        if now - self._checked_at >= FLUSH_PROBE_S:
+            self._checked_at = now
+            gone = self.lock.gone()
+            if gone is not None:
+                self._fail(gone)
+                self.raise_fault()
+
+    def _fail(self, cause: str) -> OutputWriteError:
+        if self.fault is None:
+            _ABANDONED.append(self.rec)
+            left = self.left = self.lock.discard()
+            self.fault = OutputWriteError(f"cannot write {self.path}: {cause}; {left}")
+            t = threading.Timer(LAST_RESORT_S, self._last_resort)
+            t.daemon = True
+            t.start()
+        return self.fault
+
+    def _last_resort(self) -> None:
+        if not self._raised:
+            hard_exit(f"error: {self.fault} (the Rerun SDK did not return)", OutputWriteError.exit_code)
+
+    def raise_fault(self) -> None:
+        self._raised = True
+        raise self.fault
+
+    # -- the end -----------------------------------------------------------------------------
+    def _bounded(self, fn) -> None:
+        """``fn()`` (a flush, the disconnect) on a helper thread, watched like the sink's writes."""
+        done = threading.Event()
+        box: list[BaseException] = []
+
+        def call() -> None:
+            try:
+                fn()
+            except BaseException as e:  # noqa: BLE001 - handed to the waiting thread
+                box.append(e)
+            finally:
+                done.set()
+
+        threading.Thread(target=call, name="uav-replay-sink-close", daemon=True).start()
+        while not done.wait(FLUSH_PROBE_S):
+            if self.progress() is not None:
+                self.raise_fault()
+        if box:
+            raise box[0]
+
+    def close(self) -> Path:
+        """Flush, write the footer (``disconnect``), check the name, rename to the final path.
+
+        :raises OutputWriteError: the sink failed or the folder went away; nothing is under the final name.
+        """
+        if self.fault is not None:
+            self.raise_fault()
+        self._size, self._grew_at = -1, time.monotonic()
+        self._bounded(self.rec.disconnect)  # flushes, then writes the footer
+        gone = self.lock.gone()
+        if gone is not None:
+            self._fail(gone)
+            self.raise_fault()
+        return self.lock.commit()
+
+    def abort(self) -> str:
+        """Stop writing and remove the ``.partial`` (an error elsewhere); returns what is left."""
+        if self.fault is None:
+            try:
+                self._bounded(self.rec.disconnect)
+            except OutputWriteError:
+                self._raised = True  # this error is not the one being reported
+            except Exception:  # noqa: BLE001 - the error being handled is what the user must see
+                pass
+        if self.fault is not None:
+            return self.left
+        return self.lock.discard()
 
 
 class _Rows:
@@ -399,6 +606,10 @@ def log_scene_box(rec: rr.RecordingStream, size_m: Sequence[float], origin_m: Se
             static=True)
 
 
-def save(rec: rr.RecordingStream, path: str | Path, blueprint) -> None:
-    """Stream everything logged from now on into ``path`` with the blueprint embedded."""
-    rec.save(path, default_blueprint=blueprint)
+def save(rec: rr.RecordingStream, path: str | Path, blueprint) -> FileSink:
+    """Stream everything logged from now on into ``path.partial`` (locked) with the blueprint
+    embedded; :meth:`FileSink.close` renames it to ``path``.
+
+    :raises OutputBusyError: another process is writing ``path``.
+    """
+    return FileSink(rec, path, blueprint)
