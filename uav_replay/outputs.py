@@ -293,13 +293,18 @@ class GuardedFile:
             n = self._f.write(data)
         except OSError as e:
             raise write_error(self.path, e) from None
+        self.check()
+        return n
+
+    def check(self) -> None:
+        """Raise when ``path`` is no longer this file (at most one ``stat`` per ``check_every_s``);
+        a writer that buffers (MCAP chunks) calls it between its writes too."""
         now = time.monotonic()
         if now - self._checked >= self.check_every_s:
             self._checked = now
             gone = gone_cause(self.path, self.ident)
             if gone is not None:
                 raise OutputWriteError(f"cannot write {self.path}: {gone}")
-        return n
 
     def flush(self) -> None:
         try:
@@ -320,6 +325,18 @@ class GuardedFile:
             self._f.close()
         except OSError as e:
             raise write_error(self.path, e) from None
+
+    def __enter__(self) -> "GuardedFile":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:  # the error being raised is the one to report
+            try:
+                self._f.close()
+            except OSError:
+                pass
 
     def __getattr__(self, name: str) -> Any:  # tell, seek, fileno, closed: the file's own
         return getattr(self._f, name)

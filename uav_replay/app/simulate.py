@@ -3,7 +3,8 @@ generator (:func:`uav_replay.sim.simulate_messages`), write MCAP with the truth 
 
 Config precedence (lowest to highest): preset (``--scenario``), TOML file (``--config``),
 command-line ``--duration`` / ``--seed``. Output goes to ``<path>.partial`` and is renamed on
-success; an error or Ctrl-C removes the partial file and leaves any existing output untouched.
+success; an error or Ctrl-C removes the partial file and leaves any existing output untouched
+(a full disk, a file size limit or a removed folder: exit 7, one line with the path and cause).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from typing import Any, Callable
 import numpy as np
 
 from uav_replay.app.config import read_toml
-from uav_replay.errors import SimError
+from uav_replay.errors import OutputWriteError, SimError
 from uav_replay.replay.writer import RecordingWriter
 from uav_replay.schemas.contract import TRUTH_METADATA_NAME
 from uav_replay.sim import simulate_messages
@@ -101,11 +102,13 @@ def simulate_to_file(path: str | os.PathLike, scenario: Scenario, *, seed: int =
     :param workers: image render threads (the bytes written do not depend on it).
     :param progress: called with seconds of recording done (by log time) after each message.
     :raises OutputExistsError: ``path`` exists and not ``force``.
+    :raises OutputBusyError: another process is writing ``path``.
+    :raises OutputWriteError: the file system refused a write (the ``.partial`` is removed).
     """
     start = time.perf_counter()
-    run = simulate_messages(scenario, seed=seed, duration_s=duration_s, trajectory=trajectory, workers=workers)
-    writer = RecordingWriter(path, force=force)
+    writer = RecordingWriter(path, force=force)  # first: an existing, busy or unwritable output fails at once
     try:
+        run = simulate_messages(scenario, seed=seed, duration_s=duration_s, trajectory=trajectory, workers=workers)
         t0 = run.t0_ns
         for m in run:
             writer.write(m.role, m.record, log_time_ns=m.log_time_ns)
@@ -114,6 +117,9 @@ def simulate_to_file(path: str | os.PathLike, scenario: Scenario, *, seed: int =
         truth = run.truth()
         writer.add_json_metadata(TRUTH_METADATA_NAME, truth)
         final = writer.close()
+    except OutputWriteError as e:  # full disk, size limit, folder removed: say what is left
+        left = writer.abort()
+        raise OutputWriteError(f"{e}; {left}") from None
     except BaseException:
         writer.abort()
         raise

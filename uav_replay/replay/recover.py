@@ -14,7 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
 
-from uav_replay.errors import OutputExistsError, UsageError
+from uav_replay.errors import OutputExistsError, OutputWriteError, UsageError
+from uav_replay.outputs import PartialLock
 
 __all__ = ["RecoverResult", "recover"]
 
@@ -74,7 +75,10 @@ def recover(paths: str | os.PathLike | Iterable[str | os.PathLike], output: str 
     :param force: overwrite an existing ``output``.
     :raises ReplayError: the input is missing or not MCAP at all.
     :raises OutputExistsError: ``output`` exists and ``force`` is False.
-    :raises UsageError: ``output`` is one of the inputs, or cannot be written.
+    :raises UsageError: ``output`` is one of the inputs.
+    :raises OutputBusyError: another process is writing ``output``.
+    :raises OutputWriteError: ``output`` cannot be written (full disk, folder removed, refused):
+        its ``.partial`` is removed.
     """
     from mcap.writer import CompressionType, Writer
 
@@ -83,14 +87,11 @@ def recover(paths: str | os.PathLike | Iterable[str | os.PathLike], output: str 
     out = Path(output)
     if out.exists() and not force:
         raise OutputExistsError(f"{out} exists; pass --force to overwrite it")
-    tmp = out.with_name(out.name + ".partial")
     with open_source(paths) as src:
         if any(out.exists() and out.resolve() == p.resolve() for p in src.paths):
             raise UsageError(f"output {out} is the input; recover never modifies its input")
-        try:
-            fh = open(tmp, "wb")
-        except OSError as e:
-            raise UsageError(f"cannot write {tmp}: {e.strerror or e}") from None
+        lock = PartialLock(out)  # OUT.partial, locked: a second writer gets OutputBusyError
+        fh = lock.open()  # its failing writes raise OutputWriteError naming the path and the cause
         n_messages = 0
         schema_ids: dict[tuple[int, int], int] = {}  # (file, schema id) -> new id
         channel_ids: dict[tuple[int, int], int] = {}
@@ -130,6 +131,7 @@ def recover(paths: str | os.PathLike | Iterable[str | os.PathLike], output: str 
                     w.add_message(channel_for(m.file_index, m.channel_id), m.log_time_ns, m.data, m.publish_time_ns,
                                   m.sequence)
                     n_messages += 1
+                    fh.check()  # a chunk is buffered: a removed folder must not wait for its flush
                 for fi, mf in enumerate(src.files):  # channels without (readable) messages
                     for cid in sorted(mf.index.channels):
                         channel_for(fi, cid)
@@ -142,17 +144,18 @@ def recover(paths: str | os.PathLike | Iterable[str | os.PathLike], output: str 
                         n_att += 1
                 src._flush_warnings()  # log what metadata / attachment reads found  # noqa: SLF001
                 w.finish()
-                fh.flush()
-                os.fsync(fh.fileno())
+                fh.sync()
+        except OutputWriteError as e:
+            raise OutputWriteError(f"{e}; {lock.discard()}") from None
         except BaseException:
-            tmp.unlink(missing_ok=True)
+            lock.discard()
             raise
         result = RecoverResult(out, n_messages, len(set(v for v in schema_ids.values() if v)),
                                len(set(channel_ids.values())), n_meta, n_att, src.bytes_dropped, src.size_bytes,
                                tuple(src.warnings))
     if result.nothing:
-        tmp.unlink(missing_ok=True)
+        lock.discard()
         return RecoverResult(None, 0, result.schemas, result.channels, result.metadata, result.attachments,
                              result.bytes_dropped, result.input_bytes, result.warnings)
-    os.replace(tmp, out)
+    lock.commit()
     return result

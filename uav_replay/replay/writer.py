@@ -1,7 +1,10 @@
 """Write recordings that follow the contract: ROS 2 CDR (profile ``ros2``), zstd chunks.
 
-The writer always writes to ``<path>.partial`` and renames on :meth:`RecordingWriter.close`, so
-an interrupted run never leaves a half file under the final name (:meth:`abort` removes it).
+The writer always writes to ``<path>.partial`` (locked: a second writer of the same path gets
+:class:`~uav_replay.errors.OutputBusyError`) and renames on :meth:`RecordingWriter.close`, so an
+interrupted run never leaves a half file under the final name (:meth:`abort` removes it). A write
+that fails (full disk, file size limit, the folder removed: :class:`uav_replay.outputs.GuardedFile`)
+raises :class:`~uav_replay.errors.OutputWriteError` naming the path and the cause.
 """
 
 from __future__ import annotations
@@ -15,13 +18,11 @@ from mcap.writer import CompressionType
 from mcap_ros2.writer import Writer as Ros2Writer
 
 from uav_replay.errors import OutputExistsError
+from uav_replay.outputs import PartialLock
+from uav_replay.outputs import partial_path as partial_path  # re-exported: callers name the .partial
 from uav_replay.schemas import ros2
 from uav_replay.schemas.contract import DEFAULT_CONTRACT, Contract, Role
 from uav_replay.schemas.records import Record
-
-
-def partial_path(path: Path) -> Path:
-    return path.with_name(path.name + ".partial")
 
 
 class RecordingWriter:
@@ -38,8 +39,9 @@ class RecordingWriter:
         if self.path.exists() and not force:
             raise OutputExistsError(f"{self.path} exists; pass --force to overwrite it")
         self.contract = contract
-        self._tmp = partial_path(self.path)
-        self._file = open(self._tmp, "wb")
+        self._lock = PartialLock(self.path)
+        self._tmp = self._lock.partial
+        self._file = self._lock.open()
         self._writer = Ros2Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._schemas: dict[str, Any] = {}
         self._sequence: dict[str, int] = {}
@@ -62,6 +64,7 @@ class RecordingWriter:
             sequence=seq,
         )
         self.count += 1
+        self._file.check()  # the MCAP writer buffers a chunk: a removed folder must not wait for its flush
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         self._writer._writer.add_metadata(name, data)
@@ -71,20 +74,25 @@ class RecordingWriter:
         self.add_metadata(name, {"json": json.dumps(payload, sort_keys=True)})
 
     def close(self) -> Path:
-        """Finish the summary, fsync, and rename into place. Returns the final path."""
-        self._writer.finish()
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._file.close()
-        os.replace(self._tmp, self.path)
-        return self.path
+        """Finish the summary, fsync, and rename into place. Returns the final path.
 
-    def abort(self) -> None:
-        """Drop the partial file (interrupt or error); the final path is left untouched."""
+        :raises OutputWriteError: the file system refused the rest (the ``.partial`` is removed).
+        """
+        self._writer.finish()
+        self._file.sync()
+        self._file.close()
+        return self._lock.commit()
+
+    def abort(self) -> str:
+        """Drop the partial file (interrupt or error); the final path is left untouched.
+
+        :returns: what is left, in words (``OUT.partial removed``).
+        """
         try:
             self._file.close()
-        finally:
-            self._tmp.unlink(missing_ok=True)
+        except Exception:  # noqa: BLE001 - a full disk refuses the buffered rest: the error being handled is the one to report
+            pass
+        return self._lock.discard()
 
     def __enter__(self) -> "RecordingWriter":
         return self
