@@ -8,7 +8,6 @@ fusion state - and therefore every number written here - equal what ``run`` logg
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +16,7 @@ import numpy as np
 
 from uav_replay.app.runner import Runner
 from uav_replay.errors import UsageError
+from uav_replay.outputs import atomic_save, atomic_write_bytes, write_error
 from uav_replay.pipeline.frame import FrameResult
 from uav_replay.schemas.records import CompressedImageRecord, RawImageRecord
 
@@ -61,10 +61,12 @@ def _box(img: np.ndarray, b, colour, label: str | None = None, thick: int = 2) -
 
 
 def _write_png(path: Path, img: np.ndarray) -> None:
-    tmp = path.with_name(path.stem + ".partial.png")
-    if not cv2.imwrite(str(tmp), img):
-        raise UsageError(f"cannot write {path}")
-    os.replace(tmp, path)
+    """A PNG under a temporary name, renamed when complete. Encoded in memory and written by us:
+    ``cv2.imwrite`` says only False on a full disk (and libpng prints its own line)."""
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:
+        raise UsageError(f"cannot encode {path.name}: expected an 8-bit image, found {img.dtype} {img.shape}")
+    atomic_write_bytes(path, buf.tobytes())
 
 
 def _arr(v: Any) -> Any:
@@ -135,14 +137,20 @@ def frame_json(fr: FrameResult, runner: Runner) -> dict[str, Any]:
 
 
 def write_frame_artifacts(fr: FrameResult, runner: Runner, out_dir: str | Path) -> dict[str, Path]:
-    """Write the PNGs and ``frame.json`` of one frame into ``out_dir``; returns name -> path."""
+    """Write the PNGs and ``frame.json`` of one frame into ``out_dir``; returns name -> path.
+
+    :raises OutputWriteError: a file could not be written (none is left half written).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise write_error(out, e) from None
     files: dict[str, Path] = {}
     img = _image_bgr(fr)
     files["input"] = out / "input.png"
@@ -172,7 +180,7 @@ def write_frame_artifacts(fr: FrameResult, runner: Runner, out_dir: str | Path) 
         ax.set_title("Thermal histogram and threshold")
         fig.tight_layout()
         files["histogram"] = out / "histogram.png"
-        fig.savefig(files["histogram"], dpi=100)
+        atomic_save(files["histogram"], lambda tmp: fig.savefig(tmp, dpi=100))
         plt.close(fig)
         files["mask_raw"] = out / "mask_raw.png"
         _write_png(files["mask_raw"], (th.raw_mask > 0).astype(np.uint8) * 255)
@@ -209,11 +217,9 @@ def write_frame_artifacts(fr: FrameResult, runner: Runner, out_dir: str | Path) 
         ax.set_title("Lidar scan (lidar frame)")
         fig.tight_layout()
         files["lidar"] = out / "lidar.png"
-        fig.savefig(files["lidar"], dpi=100)
+        atomic_save(files["lidar"], lambda tmp: fig.savefig(tmp, dpi=100))
         plt.close(fig)
 
     files["json"] = out / "frame.json"
-    tmp = files["json"].with_name("frame.json.partial")
-    tmp.write_text(json.dumps(frame_json(fr, runner), indent=1))
-    os.replace(tmp, files["json"])
+    atomic_write_bytes(files["json"], json.dumps(frame_json(fr, runner), indent=1).encode())
     return files

@@ -1,16 +1,20 @@
 """``uav-replay frame RECORDING (--at S | --index N) [--stream rgb|thermal] -o DIR``: one frame, every stage.
 
 Replays from the start (or ``--start``) with the same pipeline options as ``run``, so the numbers
-written equal what ``run`` logged for that frame. Writes PNGs, ``frame.json`` and ``frame.rrd``.
+written equal what ``run`` logged for that frame. Writes PNGs, ``frame.json`` and ``frame.rrd``,
+each under a temporary name renamed when complete; the folder is locked (``frame.rrd.partial``)
+against a second ``frame`` into it, and a failed write removes a folder this run created.
 """
 
 from __future__ import annotations
 
 import argparse
+import shutil
 from pathlib import Path
 
 from uav_replay.cli.run import add_pipeline_arguments
-from uav_replay.errors import OutputExistsError
+from uav_replay.errors import OutputExistsError, OutputWriteError
+from uav_replay.outputs import PartialLock
 
 
 def register(subparsers) -> None:
@@ -29,6 +33,33 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    out = Path(args.output)
+    new_dir = not out.exists()
+    lock = PartialLock(out / "frame.rrd")  # first: a second `frame` into the same folder is refused
+    try:
+        if any(p != lock.partial for p in out.iterdir()) and not args.force:
+            raise OutputExistsError(f"{out} exists and is not empty; pass --force to overwrite its files")
+        files, fr, runner = _dump(args, out, lock)
+    except BaseException as e:
+        left = lock.discard()
+        if new_dir:  # everything in it is this run's: nothing half done stays
+            shutil.rmtree(out, ignore_errors=True)
+            left = f"{out} removed"
+        if isinstance(e, OutputWriteError):
+            raise OutputWriteError(f"{e}; {left}") from None
+        raise
+    t_s = (fr.t_ns - runner.t0_ns) / 1e9
+    print(f"{fr.camera} frame {fr.index} at {t_s:.3f} s: detection "
+          f"{'none' if fr.detection_xyxy_px is None else [round(float(v), 1) for v in fr.detection_xyxy_px]}"
+          f" (score {fr.detection_score:.2f}), truth "
+          f"{'none' if fr.truth_xyxy_px is None else [round(float(v), 1) for v in fr.truth_xyxy_px]}")
+    for name, path in sorted(files.items()):
+        print(f"  {name:10s} {path}")
+    return 0
+
+
+def _dump(args: argparse.Namespace, out: Path, lock):
+    """Replay to the frame, write its artifacts, then ``frame.rrd`` through ``lock``'s ``.partial``."""
     from uav_replay.cli.run import params_from_args
     from uav_replay.replay.clock import estimate_clock
     from uav_replay.app.config import load_config
@@ -39,9 +70,6 @@ def run(args: argparse.Namespace) -> int:
     from uav_replay.viz.blueprint import review_blueprint
     from uav_replay.viz.review import ReviewLogger
 
-    out = Path(args.output)
-    if out.exists() and any(out.iterdir()) and not args.force:
-        raise OutputExistsError(f"{out} exists and is not empty; pass --force to overwrite its files")
     ns = argparse.Namespace(**vars(args), end=None, every=1, passthrough=False)
     cams = set(ns.cameras.split(",")) | {args.stream}
     ns.cameras = ",".join(sorted(cams))
@@ -55,24 +83,13 @@ def run(args: argparse.Namespace) -> int:
         fr = find_frame(runner, camera=args.stream, index=args.index, at_s=args.at)
         files = write_frame_artifacts(fr, runner, out)
         rec = rrd.new_recording(recording_id=f"uav-replay-frame:{fr.camera}:{fr.index}")
-        tmp = out / "frame.rrd.partial"
-        rrd.save(rec, tmp, review_blueprint())
-        logger = ReviewLogger(rec, runner)
-        logger.log_frame(fr)
-        logger.finish()
-        rec.flush()
-        del logger, rec
-    import gc
-    import os
-
-    gc.collect()
-    os.replace(tmp, out / "frame.rrd")
-    files["rrd"] = out / "frame.rrd"
-    t_s = (fr.t_ns - runner.t0_ns) / 1e9
-    print(f"{fr.camera} frame {fr.index} at {t_s:.3f} s: detection "
-          f"{'none' if fr.detection_xyxy_px is None else [round(float(v), 1) for v in fr.detection_xyxy_px]}"
-          f" (score {fr.detection_score:.2f}), truth "
-          f"{'none' if fr.truth_xyxy_px is None else [round(float(v), 1) for v in fr.truth_xyxy_px]}")
-    for name, path in sorted(files.items()):
-        print(f"  {name:10s} {path}")
-    return 0
+        sink = rrd.save(rec, out / "frame.rrd", review_blueprint(), lock=lock)
+        try:
+            logger = ReviewLogger(rec, runner, sink=sink)
+            logger.log_frame(fr)
+            logger.finish()
+            files["rrd"] = sink.close()  # bounded; raises OutputWriteError on a failed sink
+        except BaseException:
+            sink.abort()
+            raise
+    return files, fr, runner

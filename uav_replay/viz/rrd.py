@@ -432,9 +432,11 @@ class FileSink:
     ``LAST_RESORT_S`` with the same one line.
     """
 
-    def __init__(self, rec: rr.RecordingStream, path: str | Path, blueprint, *, stall_s: float = 3.0) -> None:
+    def __init__(self, rec: rr.RecordingStream, path: str | Path, blueprint, *, stall_s: float = 3.0,
+                 lock: PartialLock | None = None) -> None:
         self.path = Path(path)
-        self.lock = PartialLock(self.path)  # raises OutputBusyError while another process writes it
+        # OutputBusyError while another process writes it; ``lock``: taken earlier by the caller
+        self.lock = PartialLock(self.path) if lock is None else lock
         self.partial = self.lock.partial
         self.rec = rec
         self.stall_s = stall_s
@@ -606,10 +608,12 @@ def log_scene_box(rec: rr.RecordingStream, size_m: Sequence[float], origin_m: Se
             static=True)
 
 
-def save(rec: rr.RecordingStream, path: str | Path, blueprint) -> FileSink:
+def save(rec: rr.RecordingStream, path: str | Path, blueprint, *, lock: PartialLock | None = None) -> FileSink:
     """Stream everything logged from now on into ``path.partial`` (locked) with the blueprint
     embedded; :meth:`FileSink.close` renames it to ``path``.
 
+    :param lock: the :class:`~uav_replay.outputs.PartialLock` of ``path`` if the caller took it
+        before its other work (None: taken here).
     :raises OutputBusyError: another process is writing ``path``.
     """
-    return FileSink(rec, path, blueprint)
+    return FileSink(rec, path, blueprint, lock=lock)
