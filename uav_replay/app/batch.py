@@ -13,7 +13,9 @@ when both files are complete, so a job that crashed or was killed leaves nothing
 finished. A re-run skips every job whose folder exists (resume: nothing is recomputed) and
 removes partial folders left by a killed batch. A job that raises, or whose worker dies, is
 retried once by Ray (``max_retries=1, retry_exceptions=True``); if it fails again it is listed in
-``failed.json`` and the batch goes on.
+``failed.json`` and the batch goes on. A job whose output cannot be written (full disk, folder
+removed: :class:`~uav_replay.errors.OutputWriteError`) is not retried: every other job would meet
+the same disk, so the batch cancels the rest and stops with exit 7 (finished jobs are kept).
 
 Parameter precedence (lowest to highest): :class:`~uav_replay.app.runner.RunParams` defaults,
 the command line's run options (the ``base`` params), the sweep set's keys.
@@ -39,7 +41,8 @@ from typing import Any, Callable, Mapping, Sequence
 
 from uav_replay.app.config import read_toml
 from uav_replay.app.runner import RunParams
-from uav_replay.errors import ReplayError, UsageError
+from uav_replay.errors import OutputBusyError, OutputWriteError, ReplayError, UsageError
+from uav_replay.outputs import atomic_save, atomic_write_bytes, write_error
 
 BOOKKEEPING_DIR = ".batch"
 PARTIAL_MARK = ".partial-"
@@ -264,6 +267,7 @@ class JobOutcome:
     wall_s: float
     recording_s: float
     warnings: tuple[str, ...] = ()
+    write_error: str | None = None  # the output could not be written: the batch stops (no retry)
 
 
 def is_finished(out_dir: Path) -> bool:
@@ -290,10 +294,13 @@ def run_job(job: BatchJob) -> JobOutcome:
     if is_finished(final):
         return JobOutcome(job.key, str(final), 0.0, 0.0)
     log = attempts_path(Path(job.out_root), job.recording_name, job.set_name)
-    log.parent.mkdir(parents=True, exist_ok=True)
-    with open(log, "a", encoding="utf-8") as f:
-        f.write(json.dumps({"batch_id": job.batch_id, "pid": os.getpid(), "host": socket.gethostname(),
-                            "start_unix_s": time.time()}) + "\n")
+    try:
+        log.parent.mkdir(parents=True, exist_ok=True)
+        with open(log, "a", encoding="utf-8") as f:
+            f.write(json.dumps({"batch_id": job.batch_id, "pid": os.getpid(), "host": socket.gethostname(),
+                                "start_unix_s": time.time()}) + "\n")
+    except OSError as e:  # the output disk, not the job: returned, so that Ray does not retry it
+        return JobOutcome(job.key, str(final), 0.0, 0.0, write_error=str(write_error(log, e)))
     try:
         import cv2
 
@@ -301,7 +308,10 @@ def run_job(job: BatchJob) -> JobOutcome:
     except ImportError:  # pragma: no cover - cv2 is a dependency
         pass
     tmp = final.parent / f".{final.name}{PARTIAL_MARK}{uuid.uuid4().hex[:12]}"
-    tmp.mkdir(parents=True)
+    try:
+        tmp.mkdir(parents=True)
+    except OSError as e:
+        return JobOutcome(job.key, str(final), 0.0, 0.0, write_error=str(write_error(tmp, e)))
     try:
         result = run_recording(job.recording, params=job.params, config_path=job.config_path, progress=False,
                                outputs=RunOutputs(rrd=tmp / RRD_NAME, report_dir=tmp if job.plots else None,
@@ -316,12 +326,14 @@ def run_job(job: BatchJob) -> JobOutcome:
             if not is_finished(final):
                 raise
             shutil.rmtree(tmp, ignore_errors=True)  # another run of the same job finished first
-    except BaseException:
+    except BaseException as e:
         shutil.rmtree(tmp, ignore_errors=True)
         try:
             final.parent.rmdir()  # only if no other job of this recording is there
         except OSError:
             pass
+        if isinstance(e, OutputWriteError):  # returned, not raised: a retry would hide the fault
+            return JobOutcome(job.key, str(final), 0.0, 0.0, write_error=f"{e}; its partial folder removed")
         raise
     return JobOutcome(job.key, str(final), result.wall_s, result.recording_s, tuple(result.warnings))
 
@@ -412,14 +424,17 @@ def _lock(out_root: Path):
     import fcntl
 
     p = out_root / BOOKKEEPING_DIR / "lock"
-    p.parent.mkdir(parents=True, exist_ok=True)
-    f = open(p, "a+")
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        f = open(p, "a+")
+    except OSError as e:
+        raise write_error(p, e) from None
     try:
         fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
         f.close()
-        raise UsageError(f"another uav-replay batch is writing {out_root} (lock {p} is held); "
-                         f"expected one batch per output folder") from None
+        raise OutputBusyError(f"another uav-replay batch is writing {out_root} (lock {p} is held); "
+                              f"expected one batch per output folder") from None
     return f
 
 
@@ -514,7 +529,10 @@ def run_batch(recordings: Sequence[str | os.PathLike], out_root: str | os.PathLi
         raise ReplayError(f"recording {missing[0]} not found; expected an MCAP file or a rosbag2 folder")
     sets = tuple(sets) if sets else (ParamSet(DEFAULT_SET, {}, base),)
     root = Path(out_root).resolve()
-    root.mkdir(parents=True, exist_ok=True)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise write_error(root, e) from None
     lock = _lock(root)
     try:
         batch_id = uuid.uuid4().hex
@@ -570,7 +588,12 @@ def _drive(todo: list[BatchJob], root: Path, failed: list[FailedJob], *, skipped
             for ref in ready:
                 job = pending.pop(ref)
                 try:
-                    ray.get(ref)
+                    outcome = ray.get(ref)
+                    if outcome.write_error is not None:  # the output disk failed: every job would
+                        for other in pending:
+                            ray.cancel(other, force=True)
+                        raise OutputWriteError(f"job {job.key}: {outcome.write_error}; batch stopped, "
+                                               f"{len(pending)} jobs cancelled, finished jobs kept")
                     done_n += 1
                 except RayError as e:
                     one, full = _error_text(e)
@@ -699,9 +722,7 @@ def aggregate(jobs: Sequence[BatchJob], sets: Sequence[ParamSet], *, failed: Seq
 
 
 def _write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    atomic_write_bytes(path, data)  # OutputWriteError naming the path and the cause; nothing half written
 
 
 def _write_json(path: Path, obj: Any) -> None:
@@ -811,8 +832,7 @@ def write_plots(out_root: Path, summary: Mapping[str, Any]) -> list[Path]:
     a2.set_title("detector throughput")
     fig.tight_layout()
     p = out_root / "summary_detection.png"
-    fig.savefig(p.with_name(".summary_detection.partial.png"))
-    os.replace(p.with_name(".summary_detection.partial.png"), p)
+    atomic_save(p, fig.savefig)
     out.append(p)
     fig = Figure(figsize=(12, 3.6), dpi=90)
     FigureCanvasAgg(fig)
@@ -822,8 +842,7 @@ def write_plots(out_root: Path, summary: Mapping[str, Any]) -> list[Path]:
     fig.axes[0].legend(fontsize=8)
     fig.tight_layout()
     p = out_root / "summary_mae.png"
-    fig.savefig(p.with_name(".summary_mae.partial.png"))
-    os.replace(p.with_name(".summary_mae.partial.png"), p)
+    atomic_save(p, fig.savefig)
     out.append(p)
     return out
 

@@ -32,9 +32,13 @@ def run(args: argparse.Namespace) -> int:
     from uav_replay.app.simulate import load_scenario, simulate_to_file
     from uav_replay.replay.source import open_source
     from uav_replay.app.session import RunOutputs, run_recording
+    from uav_replay.outputs import write_error
 
     folder = Path(args.dir)
-    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise write_error(folder, e) from None
     mcap = folder / "demo.mcap"
     if not mcap.exists():
         print(f"simulating {mcap} ({args.duration:.0f} s, seed {DEMO_SEED}; first use only)")

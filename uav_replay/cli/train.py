@@ -3,18 +3,21 @@
 Labels come from :mod:`uav_replay.app.labels` (VICON projected for recordings; YOLO or VOC
 for folders); the loop is :func:`uav_replay.pipeline.rgb_train.train_detector`. The weights are
 written atomically (temporary file + rename); a checkpoint ``WEIGHTS.pt.checkpoint`` is kept
-every ``--checkpoint-every`` steps while training and removed at the end.
+every ``--checkpoint-every`` steps while training and removed at the end. ``WEIGHTS.pt.partial``
+is locked while training (a second ``train`` into the same file is refused, exit 8); an output
+that cannot be written, or a file system with too little room for the weights, is exit 7 before
+any training.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
-import os
 import time
 from pathlib import Path
 
-from uav_replay.errors import OutputExistsError, UsageError
+from uav_replay.errors import OutputExistsError, OutputWriteError, UsageError
+from uav_replay.outputs import PartialLock, atomic_save, check_writable, free_bytes, mount_point, write_error
 
 log = logging.getLogger("uav_replay")
 
@@ -41,27 +44,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+# Room the weights need before any work: the shipped ones are 3.2 MB (a checkpoint and the final
+# file exist side by side for a moment), so less than this free fails at once, not after training.
+MIN_FREE_BYTES = 16_000_000
+
+
 def _save(payload: dict, path: Path) -> None:
+    """``torch.save`` under a temporary name, renamed when complete.
+
+    :raises OutputWriteError: the file could not be written (torch says only ``RuntimeError``:
+        the cause is found on the file system); nothing is left under either name.
+    """
     import torch
 
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        torch.save(payload, tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    atomic_save(path, lambda tmp: torch.save(payload, tmp))
 
 
 def run(args: argparse.Namespace) -> int:
-    from dataclasses import asdict
-
-    import numpy as np
-    from tqdm import tqdm
-
-    from uav_replay.pipeline.rgb import RgbArch, make_weights_payload
-    from uav_replay.pipeline.rgb_train import TrainParams, train_detector
-    from uav_replay.app.labels import LabelParams, iter_labels
-
     out: Path = args.output
     if out.exists() and not args.force:
         raise OutputExistsError(f"{out} exists; pass --force to overwrite it")
@@ -70,7 +69,42 @@ def run(args: argparse.Namespace) -> int:
     for p in args.inputs:
         if not Path(p).exists():
             raise UsageError(f"expected a recording or a folder at {p}, found nothing")
-    out.parent.mkdir(parents=True, exist_ok=True)
+    check_writable(out)
+    free = free_bytes(out.parent if out.parent.exists() else Path("."))
+    if free is not None and free < MIN_FREE_BYTES:
+        raise OutputWriteError(f"cannot write {out}: no space left on {mount_point(out)} (expected >= "
+                               f"{MIN_FREE_BYTES / 1e6:.0f} MB free for the weights, found {free / 1e6:.1f} MB)")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise write_error(out.parent, e) from None
+    lock = PartialLock(out)  # held while training: a second `train -o` the same file is refused
+    try:
+        return _train(args, out, lock)
+    except OutputWriteError as e:
+        ckpt = out.with_name(out.name + ".checkpoint")
+        kept = f"; the last checkpoint is complete: {ckpt}" if ckpt.is_file() else ""
+        raise OutputWriteError(f"{e}{kept}") from None
+    finally:
+        lock.discard()  # the lock's own empty OUT.partial
+
+
+def _gone(lock: PartialLock) -> None:
+    """Stop as soon as the output's folder is removed (the weights are written only at the end)."""
+    gone = lock.gone()
+    if gone is not None:
+        raise OutputWriteError(f"cannot write {lock.path}: {gone}")
+
+
+def _train(args: argparse.Namespace, out: Path, lock: PartialLock) -> int:
+    from dataclasses import asdict
+
+    import numpy as np
+    from tqdm import tqdm
+
+    from uav_replay.pipeline.rgb import RgbArch, make_weights_payload
+    from uav_replay.pipeline.rgb_train import TrainParams, train_detector
+    from uav_replay.app.labels import LabelParams, iter_labels
 
     import torch
 
@@ -84,6 +118,8 @@ def run(args: argparse.Namespace) -> int:
         for fr in iter_labels(args.inputs, params=LabelParams(every_n=args.every_n)):
             samples.append(fr.to_sample())
             bar.update(1)
+            if len(samples) % 10 == 0:
+                _gone(lock)
     n_pos = sum(len(s.boxes_xyxy_px) > 0 for s in samples)
     n_dark = sum(s.dark for s in samples)
     mb = sum(len(s.image) for s in samples if isinstance(s.image, bytes)) / 1e6
@@ -109,6 +145,7 @@ def run(args: argparse.Namespace) -> int:
         recent.append(losses["loss"])
         del recent[:-50]
         bar.update(1)
+        _gone(lock)
         if step % 10 == 0 or step == params.steps - 1:
             bar.set_postfix(loss=f"{np.mean(recent):.3f}")
         if args.checkpoint_every and (step + 1) % args.checkpoint_every == 0 and step + 1 < params.steps:
