@@ -21,6 +21,7 @@ from typing import Any
 
 from uav_replay.app.runner import Runner, RunParams
 from uav_replay.errors import OutputWriteError
+from uav_replay.outputs import PartialLock
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,6 +98,8 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
     """
     guard = _OutputGuard(outputs.report_dir)
     try:
+        if outputs.rrd is not None and outputs.serve_url is None:  # first: a second writer is refused at once
+            guard.lock = PartialLock(outputs.rrd)
         return _run_recording(paths, params=params, outputs=outputs, config_path=config_path, rate=rate,
                               progress=progress, detector=detector, motion=motion, guard=guard)
     except BaseException as e:
@@ -109,12 +112,17 @@ class _OutputGuard:
     sink within a bounded time and leaves nothing that looks finished."""
 
     def __init__(self, report_dir: Path | None) -> None:
+        self.lock: PartialLock | None = None  # OUT.rrd.partial's, taken before any work
         self.sink = None  # the rrd.FileSink, once opened
         self.new_report_dir = report_dir if report_dir is not None and not report_dir.exists() else None
         self.rrd: Path | None = None  # set once the .rrd is complete under its final name
 
     def abort(self, error: BaseException) -> None:
-        left = self.sink.abort() if self.sink is not None and self.rrd is None else ""
+        left = ""
+        if self.sink is not None and self.rrd is None:
+            left = self.sink.abort()
+        elif self.lock is not None and self.sink is None:
+            left = self.lock.discard()
         if self.new_report_dir is not None and self.rrd is None:  # this run made it: nothing in it is kept
             shutil.rmtree(self.new_report_dir, ignore_errors=True)
         if isinstance(error, OutputWriteError):
@@ -172,7 +180,7 @@ def _run_recording(paths, *, params: RunParams, outputs: RunOutputs, config_path
         if outputs.serve_url is not None:
             rec.connect_grpc(outputs.serve_url, default_blueprint=review_blueprint())
         elif outputs.rrd is not None:
-            guard.sink = rrd.save(rec, outputs.rrd, review_blueprint())  # into OUT.rrd.partial, locked
+            guard.sink = rrd.save(rec, outputs.rrd, review_blueprint(), lock=guard.lock)  # into OUT.rrd.partial
         logger = ReviewLogger(rec, runner, images=outputs.images, sink=guard.sink)
         sink = outputs.serve_url is not None or outputs.rrd is not None  # False: perception only (benchmarks)
         t0 = src.start_ns or 0

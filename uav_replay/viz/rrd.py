@@ -238,8 +238,8 @@ class Columns:
         self._row(path, archetype, int(n), components)
 
     def _row(self, path: str, archetype: type, n: int | None, components: dict) -> None:
-        if self.sink is not None and self.sink.fault is not None:  # found by the watch thread
-            self.sink.raise_fault()
+        if self.sink is not None:  # a fault the watch thread found; the name gone (one stat per 0.5 s)
+            self.sink.check()
         key = (path, archetype, self._modality)
         rows = self._rows.get(key)
         if rows is None:
@@ -446,11 +446,17 @@ class FileSink:
         self._grew_at = time.monotonic()
         self._checked_at = 0.0
         self.left = ""  # what a fault left on disk, in words
+        gone = self.lock.gone()  # the lock may have been taken seconds ago (before the check pass)
         try:
-            rec.save(self.partial, default_blueprint=blueprint)
-        except Exception:
+            if gone is None:
+                rec.save(self.partial, default_blueprint=blueprint)
+        except RuntimeError as e:  # "Failed to create file: ..." (the SDK's words, no errno)
+            gone = self.lock.gone() or why_stalled(self.partial) or " ".join(str(e).split())
+        except BaseException:
             self.lock.discard()
             raise
+        if gone is not None:
+            raise OutputWriteError(f"cannot write {self.path}: {gone}; {self.lock.discard()}")
 
     # -- health ------------------------------------------------------------------------------
     def confirmed(self) -> None:

@@ -1,0 +1,271 @@
+"""Provoke faults on the output side of every writing command, for real (issue #20).
+
+Each fault is made the way a machine makes it, never mocked:
+
+- ``full``: the output folder is a 1 MB tmpfs (root only: ``mount -t tmpfs``); the command fills it.
+- ``fsize``: the child runs under ``RLIMIT_FSIZE`` = 1 MB (any user): its writes past that fail
+  with EFBIG, the same path as a full disk in the code (a write that the kernel refuses).
+- ``readonly``: the output folder refuses writes: a read-only tmpfs as root, ``chmod 555`` otherwise.
+- ``removed``: the output folder is removed while the command writes into it.
+- ``sigterm`` / ``sigkill``: the signal arrives while the command writes.
+- ``busy``: this process holds the output's lock (``OUT.partial``) through
+  :class:`uav_replay.outputs.PartialLock`, as a second ``uav-replay`` writing it would.
+
+"While it writes" is when the command's first output file appears, plus ``TRIGGER_DELAY_S``.
+:func:`provoke` returns the exit code, the stderr lines, the seconds from the fault to the exit
+(the fault's moment: the disk filling up, the size limit reached, the removal, the signal; the
+command's start for a condition present from the start) and what is left on disk.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import resource
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tests.reliability.corpus import write_base
+
+COMMANDS = ("simulate", "run", "frame", "recover", "train", "batch", "demo")
+FAULTS = ("full", "fsize", "readonly", "removed", "sigterm", "sigkill", "busy")
+FSIZE_LIMIT_BYTES = 1 << 20
+TMPFS_SIZE = "1m"
+TRIGGER_DELAY_S = 0.5
+LIMIT_S = 120.0  # a command still running after this is a hang (killed, reported as such)
+
+
+def can_mount() -> bool:
+    """True where this process may mount a tmpfs (root, and a kernel that lets it)."""
+    if os.geteuid() != 0:
+        return False
+    probe = Path(f"/tmp/.uav-replay-mount-probe-{os.getpid()}")
+    probe.mkdir(exist_ok=True)
+    try:
+        ok = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(probe)],
+                            capture_output=True).returncode == 0
+        if ok:
+            subprocess.run(["umount", str(probe)], capture_output=True)
+        return ok
+    finally:
+        probe.rmdir()
+
+
+def skip_reason(fault: str) -> str | None:
+    """Why ``fault`` cannot be provoked here, or None."""
+    if fault == "full" and not can_mount():
+        return ("a full file system needs a tmpfs mount, which needs root here; the same code path "
+                "(a write the kernel refuses) runs without root in the 'fsize' case (RLIMIT_FSIZE, EFBIG)")
+    return None
+
+
+@dataclass
+class FaultOutcome:
+    command: str
+    fault: str
+    exit_code: int
+    stdout: str
+    stderr: str
+    fault_to_exit_s: float | None  # None: the command ended before the fault could be made
+    left: list[str] = field(default_factory=list)  # paths under the output folder after the exit
+    input_untouched: bool = True
+    fault_from_start: bool = False  # the condition held from the command's start
+
+    @property
+    def traceback(self) -> bool:
+        return "Traceback" in self.stderr or "Traceback" in self.stdout
+
+    @property
+    def error_lines(self) -> list[str]:
+        return [ln for ln in self.stderr.splitlines() if ln.strip()]
+
+    @property
+    def message(self) -> str:
+        lines = self.error_lines
+        return lines[-1] if lines else ""
+
+
+@dataclass(frozen=True)
+class Inputs:
+    recording: Path  # a short write_base recording (thermal 160x128, 30 Hz)
+    home: Path
+
+
+def make_inputs(root: Path, *, duration_s: float = 4.0) -> Inputs:
+    root.mkdir(parents=True, exist_ok=True)
+    rec = write_base(root / "in.mcap", duration_s=duration_s, chunk_size=64 * 1024)
+    home = root / "home"
+    home.mkdir(exist_ok=True)
+    return Inputs(rec, home)
+
+
+def _args(command: str, inp: Inputs, out: Path, *, paced: bool) -> tuple[list[str], Path]:
+    """CLI arguments writing under ``out``, and the file whose appearance means "writing now"."""
+    rec = str(inp.recording)
+    if command == "simulate":
+        return ["simulate", "-o", str(out / "sim.mcap"), "--duration", "1", "--no-progress"], out / "sim.mcap.partial"
+    if command == "run":
+        extra = ["--rate", "1"] if paced else []
+        return (["run", rec, "-o", str(out / "run.rrd"), "--cameras", "thermal", "--no-progress", *extra],
+                out / "run.rrd.partial")
+    if command == "frame":
+        return (["frame", rec, "--index", "60", "--stream", "thermal", "--cameras", "thermal", "-o",
+                 str(out / "frame")], out / "frame" / "frame.rrd.partial")
+    if command == "recover":
+        return ["recover", rec, "-o", str(out / "rec.mcap")], out / "rec.mcap.partial"
+    if command == "train":
+        return (["train", rec, "--steps", "3", "--batch", "1", "--every-n", "10", "-o", str(out / "w.pt")],
+                out / "w.pt.partial")
+    if command == "batch":
+        return (["batch", rec, "-o", str(out / "batch"), "--cameras", "thermal", "--workers", "1", "--no-progress"],
+                out / "batch" / ".batch" / "lock")
+    if command == "demo":
+        return ["demo", "--dir", str(out / "demo"), "--duration", "1", "--no-progress"], out / "demo" / "demo.mcap.partial"
+    raise ValueError(f"unknown command {command!r}")
+
+
+def _env(inp: Inputs) -> dict[str, str]:
+    env = dict(os.environ)
+    env["HOME"] = str(inp.home)
+    env["MPLCONFIGDIR"] = str(inp.home / "mpl")
+    env["MPLBACKEND"] = "Agg"
+    env["PYTHONUNBUFFERED"] = "1"
+    env["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+    root = str(Path(__file__).resolve().parents[2])
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
+
+
+def _digest(p: Path) -> str:
+    return hashlib.sha256(p.read_bytes()).hexdigest()
+
+
+def _mount(dir_: Path, *, readonly: bool = False) -> None:
+    opts = f"size={TMPFS_SIZE}" + (",ro" if readonly else "")
+    subprocess.run(["mount", "-t", "tmpfs", "-o", opts, "tmpfs", str(dir_)], check=True, capture_output=True)
+
+
+def _umount(dir_: Path) -> None:
+    subprocess.run(["umount", "-l", str(dir_)], capture_output=True)
+
+
+def _free(dir_: Path) -> int:
+    st = os.statvfs(dir_)
+    return st.f_bavail * st.f_frsize
+
+
+def _largest(dir_: Path) -> int:
+    best = 0
+    for p in dir_.rglob("*"):
+        try:
+            if p.is_file():
+                best = max(best, p.stat().st_size)
+        except OSError:
+            pass
+    return best
+
+
+def _writing(marker: Path, command: str) -> bool:
+    """The command is writing: its first output exists (and, for a stream file, has grown)."""
+    try:
+        size = marker.stat().st_size
+    except OSError:
+        return False
+    return size > 0 or command in ("frame", "train", "batch")  # their marker is a lock: empty while they work
+
+
+def provoke(command: str, fault: str, inp: Inputs, work: Path, *, limit_s: float = LIMIT_S) -> FaultOutcome:
+    """Run ``command`` with ``fault`` made for real under ``work`` (created, emptied first)."""
+    from uav_replay.outputs import PartialLock
+
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    out = work / "out"
+    out.mkdir()
+    mounted = False
+    lock = None
+    paced = fault in ("removed", "sigterm", "sigkill")
+    args, marker = _args(command, inp, out, paced=paced)
+    before = _digest(inp.recording)
+    preexec = None
+    from_start = fault in ("readonly", "busy")
+    if fault == "full":
+        _mount(out)
+        mounted = True
+    elif fault == "readonly":
+        if os.geteuid() == 0:
+            _mount(out, readonly=True)
+            mounted = True
+        else:
+            out.chmod(0o555)
+    elif fault == "fsize":
+        def preexec() -> None:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (FSIZE_LIMIT_BYTES, FSIZE_LIMIT_BYTES))
+    elif fault == "busy":
+        if command == "batch":  # its lock is OUTDIR/.batch/lock
+            import fcntl
+
+            marker.parent.mkdir(parents=True)
+            lock = open(marker, "a+")
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        else:
+            lock = PartialLock(marker.with_name(marker.name[:-len(".partial")]))
+    t0 = time.monotonic()
+    proc = subprocess.Popen([sys.executable, "-m", "uav_replay.cli.main", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=_env(inp), preexec_fn=preexec)
+    fault_t: list[float] = []
+
+    def watch() -> None:
+        seen = None
+        while proc.poll() is None:
+            now = time.monotonic()
+            if fault == "full" and not fault_t and _free(out) < 64 * 1024:
+                fault_t.append(now)
+            elif fault == "fsize" and not fault_t and _largest(out) >= FSIZE_LIMIT_BYTES - 64 * 1024:
+                fault_t.append(now)
+            elif paced and not fault_t:
+                if seen is None and _writing(marker, command):
+                    seen = now
+                if seen is not None and now - seen >= TRIGGER_DELAY_S:
+                    fault_t.append(time.monotonic())
+                    if fault == "removed":
+                        shutil.rmtree(marker.parent if command in ("frame", "demo", "batch") else out,
+                                      ignore_errors=True)
+                    elif fault == "sigterm":
+                        proc.send_signal(signal.SIGTERM)
+                    else:
+                        proc.kill()
+            time.sleep(0.01)
+
+    watcher = threading.Thread(target=watch, daemon=True)
+    watcher.start()
+    try:
+        stdout, stderr = proc.communicate(timeout=limit_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        stdout, stderr = proc.communicate()
+        stderr += f"\nHANG: still running after {limit_s:.0f} s, killed"
+    t_end = time.monotonic()
+    watcher.join(1)
+    if isinstance(lock, PartialLock):
+        lock.release()
+    elif lock is not None:
+        lock.close()
+    if not fault_t and (from_start or fault in ("full", "fsize")):
+        fault_t.append(t0)  # present from the start (or the size limit/full disk met at once)
+        from_start = True
+    left = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()) if out.exists() else []
+    if mounted:
+        _umount(out)
+    elif fault == "readonly":
+        out.chmod(0o755)
+    return FaultOutcome(command, fault, proc.returncode, stdout, stderr,
+                        None if not fault_t else round(t_end - fault_t[0], 2), left,
+                        _digest(inp.recording) == before, from_start)
