@@ -36,7 +36,8 @@ from tests.reliability.corpus import write_base
 COMMANDS = ("simulate", "run", "frame", "recover", "train", "batch", "demo")
 FAULTS = ("full", "fsize", "readonly", "removed", "sigterm", "sigkill", "busy")
 FSIZE_LIMIT_BYTES = 1 << 20
-TMPFS_SIZE = "1m"
+# commands whose whole output fits in 1 MB: (file system size, file size limit) in bytes
+SMALL_OUTPUT = {"frame": (96 * 1024, 16 * 1024)}
 TRIGGER_DELAY_S = 0.5
 LIMIT_S = 120.0  # a command still running after this is a hang (killed, reported as such)
 
@@ -95,14 +96,23 @@ class FaultOutcome:
 class Inputs:
     recording: Path  # a short write_base recording (thermal 160x128, 30 Hz)
     home: Path
+    sim_recording: Path | None = None  # a simulated one (train needs its truth for labels)
 
 
-def make_inputs(root: Path, *, duration_s: float = 4.0) -> Inputs:
+def make_inputs(root: Path, *, duration_s: float = 4.0, train: bool = False) -> Inputs:
+    """The input recordings, made once; ``train``: also a 1 s simulated recording (slow: ~10 s)."""
     root.mkdir(parents=True, exist_ok=True)
     rec = write_base(root / "in.mcap", duration_s=duration_s, chunk_size=64 * 1024)
     home = root / "home"
     home.mkdir(exist_ok=True)
-    return Inputs(rec, home)
+    sim = None
+    if train:
+        from uav_replay.app.simulate import load_scenario, simulate_to_file
+
+        sim = root / "sim.mcap"
+        if not sim.exists():
+            simulate_to_file(sim, load_scenario("default", None), seed=3, duration_s=1.0)
+    return Inputs(rec, home, sim)
 
 
 def _args(command: str, inp: Inputs, out: Path, *, paced: bool) -> tuple[list[str], Path]:
@@ -120,7 +130,7 @@ def _args(command: str, inp: Inputs, out: Path, *, paced: bool) -> tuple[list[st
     if command == "recover":
         return ["recover", rec, "-o", str(out / "rec.mcap")], out / "rec.mcap.partial"
     if command == "train":
-        return (["train", rec, "--steps", "3", "--batch", "1", "--every-n", "10", "-o", str(out / "w.pt")],
+        return (["train", str(inp.sim_recording or rec), "--steps", "3", "--batch", "1", "--every-n", "10", "-o", str(out / "w.pt")],
                 out / "w.pt.partial")
     if command == "batch":
         return (["batch", rec, "-o", str(out / "batch"), "--cameras", "thermal", "--workers", "1", "--no-progress"],
@@ -146,8 +156,8 @@ def _digest(p: Path) -> str:
     return hashlib.sha256(p.read_bytes()).hexdigest()
 
 
-def _mount(dir_: Path, *, readonly: bool = False) -> None:
-    opts = f"size={TMPFS_SIZE}" + (",ro" if readonly else "")
+def _mount(dir_: Path, *, readonly: bool = False, size: str = "1m") -> None:
+    opts = f"size={size}" + (",ro" if readonly else "")
     subprocess.run(["mount", "-t", "tmpfs", "-o", opts, "tmpfs", str(dir_)], check=True, capture_output=True)
 
 
@@ -169,6 +179,13 @@ def _largest(dir_: Path) -> int:
         except OSError:
             pass
     return best
+
+
+def run_command(command: str, inp: Inputs, out: Path) -> subprocess.CompletedProcess:
+    """``command`` writing under ``out`` with no fault (unpaced), to its end."""
+    args, _ = _args(command, inp, out, paced=False)
+    return subprocess.run([sys.executable, "-m", "uav_replay.cli.main", *args], capture_output=True, text=True,
+                          env=_env(inp), timeout=LIMIT_S)
 
 
 def _writing(marker: Path, command: str) -> bool:
@@ -193,11 +210,13 @@ def provoke(command: str, fault: str, inp: Inputs, work: Path, *, limit_s: float
     lock = None
     paced = fault in ("removed", "sigterm", "sigkill")
     args, marker = _args(command, inp, out, paced=paced)
-    before = _digest(inp.recording)
+    source = inp.sim_recording if command == "train" and inp.sim_recording else inp.recording
+    before = _digest(source)
     preexec = None
     from_start = fault in ("readonly", "busy")
+    fs_bytes, limit = SMALL_OUTPUT.get(command, (1 << 20, FSIZE_LIMIT_BYTES))
     if fault == "full":
-        _mount(out)
+        _mount(out, size=f"{fs_bytes // 1024}k")
         mounted = True
     elif fault == "readonly":
         if os.geteuid() == 0:
@@ -207,7 +226,7 @@ def provoke(command: str, fault: str, inp: Inputs, work: Path, *, limit_s: float
             out.chmod(0o555)
     elif fault == "fsize":
         def preexec() -> None:
-            resource.setrlimit(resource.RLIMIT_FSIZE, (FSIZE_LIMIT_BYTES, FSIZE_LIMIT_BYTES))
+            resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
     elif fault == "busy":
         if command == "batch":  # its lock is OUTDIR/.batch/lock
             import fcntl
@@ -228,7 +247,7 @@ def provoke(command: str, fault: str, inp: Inputs, work: Path, *, limit_s: float
             now = time.monotonic()
             if fault == "full" and not fault_t and _free(out) < 64 * 1024:
                 fault_t.append(now)
-            elif fault == "fsize" and not fault_t and _largest(out) >= FSIZE_LIMIT_BYTES - 64 * 1024:
+            elif fault == "fsize" and not fault_t and _largest(out) >= limit - min(64 * 1024, limit // 4):
                 fault_t.append(now)
             elif paced and not fault_t:
                 if seen is None and _writing(marker, command):
@@ -268,4 +287,4 @@ def provoke(command: str, fault: str, inp: Inputs, work: Path, *, limit_s: float
         out.chmod(0o755)
     return FaultOutcome(command, fault, proc.returncode, stdout, stderr,
                         None if not fault_t else round(t_end - fault_t[0], 2), left,
-                        _digest(inp.recording) == before, from_start)
+                        _digest(source) == before, from_start)

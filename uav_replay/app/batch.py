@@ -466,8 +466,19 @@ def _connect_ray(address: str | None, *, workers: int, cpus_per_job: float) -> b
     if ray.is_initialized():
         return False
     if address is None:
-        ray.init(num_cpus=max(1, math.ceil(workers * cpus_per_job)), include_dashboard=False, log_to_driver=False,
-                 logging_level=logging.WARNING, object_store_memory=128 * 1024 * 1024, namespace="uav-replay")
+        import resource
+
+        soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
+        if soft != resource.RLIM_INFINITY:  # its processes inherit it: measured, ray.init timed out after 38 s
+            raise OutputWriteError(f"cannot start a local Ray runtime under a file size limit ({soft} bytes, "
+                                   f"ulimit -f): its own session files need more; raise the limit or pass --ray")
+        try:
+            ray.init(num_cpus=max(1, math.ceil(workers * cpus_per_job)), include_dashboard=False,
+                     log_to_driver=False, logging_level=logging.WARNING, object_store_memory=128 * 1024 * 1024,
+                     namespace="uav-replay")
+        except Exception as e:  # noqa: BLE001 - Ray raises bare Exception ("timed out during startup")
+            first = " ".join(str(e).split())[:300]
+            raise UsageError(f"cannot start a local Ray runtime: {first}") from None
     else:
         try:
             ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING, namespace="uav-replay")

@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
         files, fr, runner = _dump(args, out, lock)
     except BaseException as e:
         left = lock.discard()
-        if new_dir:  # everything in it is this run's: nothing half done stays
+        if new_dir and out.exists():  # everything in it is this run's: nothing half done stays
             shutil.rmtree(out, ignore_errors=True)
             left = f"{out} removed"
         if isinstance(e, OutputWriteError):
@@ -56,6 +56,12 @@ def run(args: argparse.Namespace) -> int:
     for name, path in sorted(files.items()):
         print(f"  {name:10s} {path}")
     return 0
+
+
+def _still_ours(lock) -> None:
+    gone = lock.gone()
+    if gone is not None:
+        raise OutputWriteError(f"cannot write {lock.path}: {gone}")
 
 
 def _dump(args: argparse.Namespace, out: Path, lock):
@@ -81,7 +87,9 @@ def _dump(args: argparse.Namespace, out: Path, lock):
                                params=config.clock_params)
         runner = Runner(src, params=params, clock=clock)
         fr = find_frame(runner, camera=args.stream, index=args.index, at_s=args.at)
+        _still_ours(lock)  # the folder may have gone during the replay: never recreate it
         files = write_frame_artifacts(fr, runner, out)
+        _still_ours(lock)
         rec = rrd.new_recording(recording_id=f"uav-replay-frame:{fr.camera}:{fr.index}")
         sink = rrd.save(rec, out / "frame.rrd", review_blueprint(), lock=lock)
         try:
