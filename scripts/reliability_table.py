@@ -25,8 +25,8 @@ from tests.reliability.corpus import COMMANDS, Outcome, build_corpus, cli_env, o
 MEANING = {
     "info": {0: "ok", 2: "error"},
     "check": {0: "pass", 1: "fail", 2: "error"},
-    "recover": {0: "full", 1: "nothing", 3: "lossy"},
-    "run": {0: "ok", 2: "error", 5: "no camera", 130: "interrupted"},
+    "recover": {0: "full", 1: "nothing", 3: "lossy", 7: "write error", 8: "busy"},
+    "run": {0: "ok", 2: "error", 5: "no camera", 7: "write error", 8: "busy", 130: "interrupted"},
 }
 
 

@@ -8,6 +8,8 @@ Each fault is made the way a machine makes it, never mocked:
 - ``readonly``: the output folder refuses writes: a read-only tmpfs as root, ``chmod 555`` otherwise.
 - ``removed``: the output folder is removed while the command writes into it.
 - ``sigterm`` / ``sigkill``: the signal arrives while the command writes.
+- ``fullterm``: ``full``, and SIGTERM the moment the file system is full (the Rerun sink is then
+  blocked on its failed write).
 - ``busy``: this process holds the output's lock (``OUT.partial``) through
   :class:`uav_replay.outputs.PartialLock`, as a second ``uav-replay`` writing it would.
 
@@ -34,7 +36,7 @@ from pathlib import Path
 from tests.reliability.corpus import write_base
 
 COMMANDS = ("simulate", "run", "frame", "recover", "train", "batch", "demo")
-FAULTS = ("full", "fsize", "readonly", "removed", "sigterm", "sigkill", "busy")
+FAULTS = ("full", "fsize", "readonly", "removed", "sigterm", "sigkill", "busy", "fullterm")
 FSIZE_LIMIT_BYTES = 1 << 20
 # commands whose whole output fits in 1 MB: (file system size, file size limit) in bytes
 SMALL_OUTPUT = {"frame": (96 * 1024, 16 * 1024)}
@@ -60,7 +62,7 @@ def can_mount() -> bool:
 
 def skip_reason(fault: str) -> str | None:
     """Why ``fault`` cannot be provoked here, or None."""
-    if fault == "full" and not can_mount():
+    if fault in ("full", "fullterm") and not can_mount():
         return ("a full file system needs a tmpfs mount, which needs root here; the same code path "
                 "(a write the kernel refuses) runs without root in the 'fsize' case (RLIMIT_FSIZE, EFBIG)")
     return None
@@ -105,6 +107,9 @@ def make_inputs(root: Path, *, duration_s: float = 4.0, train: bool = False) -> 
     rec = write_base(root / "in.mcap", duration_s=duration_s, chunk_size=64 * 1024)
     home = root / "home"
     home.mkdir(exist_ok=True)
+    # matplotlib says "generated new fontManager" on its first use under a HOME: not a command's line
+    subprocess.run([sys.executable, "-c", "import matplotlib.pyplot"], env=_env(Inputs(rec, home)), check=True,
+                   capture_output=True)
     sim = None
     if train:
         from uav_replay.app.simulate import load_scenario, simulate_to_file
@@ -170,6 +175,13 @@ def _free(dir_: Path) -> int:
     return st.f_bavail * st.f_frsize
 
 
+def _size(p: Path) -> int:
+    try:
+        return p.stat().st_size
+    except OSError:
+        return 0
+
+
 def _largest(dir_: Path) -> int:
     best = 0
     for p in dir_.rglob("*"):
@@ -186,6 +198,13 @@ def run_command(command: str, inp: Inputs, out: Path) -> subprocess.CompletedPro
     args, _ = _args(command, inp, out, paced=False)
     return subprocess.run([sys.executable, "-m", "uav_replay.cli.main", *args], capture_output=True, text=True,
                           env=_env(inp), timeout=LIMIT_S)
+
+
+def _output_folder(command: str, marker: Path, out: Path) -> Path:
+    """The folder the command writes into (what ``removed`` removes)."""
+    if command == "batch":
+        return marker.parent.parent  # OUTDIR (the marker is OUTDIR/.batch/lock)
+    return marker.parent if command in ("frame", "demo") else out
 
 
 def _writing(marker: Path, command: str) -> bool:
@@ -215,7 +234,7 @@ def provoke(command: str, fault: str, inp: Inputs, work: Path, *, limit_s: float
     preexec = None
     from_start = fault in ("readonly", "busy")
     fs_bytes, limit = SMALL_OUTPUT.get(command, (1 << 20, FSIZE_LIMIT_BYTES))
-    if fault == "full":
+    if fault in ("full", "fullterm"):
         _mount(out, size=f"{fs_bytes // 1024}k")
         mounted = True
     elif fault == "readonly":
@@ -243,25 +262,31 @@ def provoke(command: str, fault: str, inp: Inputs, work: Path, *, limit_s: float
 
     def watch() -> None:
         seen = None
+        scanned = 0.0
         while proc.poll() is None:
             now = time.monotonic()
-            if fault == "full" and not fault_t and _free(out) < 64 * 1024:
+            if fault in ("full", "fullterm") and not fault_t and _free(out) < 64 * 1024:
                 fault_t.append(now)
-            elif fault == "fsize" and not fault_t and _largest(out) >= limit - min(64 * 1024, limit // 4):
-                fault_t.append(now)
+                if fault == "fullterm":
+                    proc.send_signal(signal.SIGTERM)
+            elif fault == "fsize" and not fault_t and _size(marker) >= limit - min(64 * 1024, limit // 4):
+                fault_t.append(now)  # the stream file at the limit (polled every 2 ms: it is removed at once)
+            elif fault == "fsize" and not fault_t and now - scanned > 0.05:
+                scanned = now
+                if _largest(out) >= limit - min(64 * 1024, limit // 4):
+                    fault_t.append(now)
             elif paced and not fault_t:
                 if seen is None and _writing(marker, command):
                     seen = now
                 if seen is not None and now - seen >= TRIGGER_DELAY_S:
                     fault_t.append(time.monotonic())
                     if fault == "removed":
-                        shutil.rmtree(marker.parent if command in ("frame", "demo", "batch") else out,
-                                      ignore_errors=True)
+                        shutil.rmtree(_output_folder(command, marker, out), ignore_errors=True)
                     elif fault == "sigterm":
                         proc.send_signal(signal.SIGTERM)
                     else:
                         proc.kill()
-            time.sleep(0.01)
+            time.sleep(0.002)
 
     watcher = threading.Thread(target=watch, daemon=True)
     watcher.start()
@@ -277,7 +302,7 @@ def provoke(command: str, fault: str, inp: Inputs, work: Path, *, limit_s: float
         lock.release()
     elif lock is not None:
         lock.close()
-    if not fault_t and (from_start or fault in ("full", "fsize")):
+    if not fault_t and (from_start or fault in ("full", "fsize", "fullterm")):
         fault_t.append(t0)  # present from the start (or the size limit/full disk met at once)
         from_start = True
     left = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()) if out.exists() else []

@@ -101,6 +101,14 @@ def test_sigterm_mid_run_keeps_the_promise_of_a_valid_rrd(inputs, tmp_path) -> N
     assert report.get("interrupted") is True
 
 
+def test_sigterm_while_the_sink_is_blocked_on_a_full_disk_ends_within_seconds(inputs, tmp_path) -> None:
+    o = _provoke("run", "fullterm", inputs, tmp_path)
+    assert o.exit_code in (WRITE, EXIT_INTERRUPTED), o.stderr  # whichever the process met first
+    assert len(o.error_lines) == 1, o.error_lines
+    _no_final_outputs(o, "run.rrd")
+    assert not any(p.startswith("run_report") for p in o.left), o.left
+
+
 def test_sigkill_leaves_only_a_partial_that_the_next_run_takes_over(inputs, tmp_path) -> None:
     o = _provoke("run", "sigkill", inputs, tmp_path)
     assert o.left == ["run.rrd.partial"]  # never a final name; the lock died with its process

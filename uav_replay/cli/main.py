@@ -27,6 +27,7 @@ import logging
 import os
 import signal
 import sys
+import _thread
 import threading
 import time
 
@@ -114,6 +115,17 @@ def _arm_interrupt_deadline(command: str):
     return disarm
 
 
+def _unraisable(u) -> None:
+    """``sys.unraisablehook``: a Ctrl-C / SIGTERM that lands in a finalizer (a generator closed
+    while an error unwinds) would print "Exception ignored in ..." with a traceback and be lost;
+    it is delivered again to the main thread instead. Other ignored errors: one line."""
+    if u.exc_type is not None and issubclass(u.exc_type, KeyboardInterrupt):
+        _thread.interrupt_main()
+        return
+    print(f"uav-replay: warning: ignored {getattr(u.exc_type, '__name__', 'error')} in {u.object!r}: "
+          f"{u.exc_value}", file=sys.stderr)
+
+
 def _sink_abandoned() -> bool:
     rrd = sys.modules.get("uav_replay.viz.rrd")  # loaded only by commands that write a .rrd
     return rrd is not None and rrd.abandoned()
@@ -135,6 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     previous = signal.signal(signal.SIGTERM, _sigterm)
     previous_xfsz = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a file size limit: EFBIG, not a core dump
     disarm = _arm_interrupt_deadline(args.command)
+    previous_unraisable, sys.unraisablehook = sys.unraisablehook, _unraisable
     code = 1
     try:
         code = int(args.func(args) or 0)
@@ -156,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
         if previous is not None:  # None: the previous handler was not installed from Python
             signal.signal(signal.SIGTERM, previous)
         signal.signal(signal.SIGXFSZ, previous_xfsz)
+        sys.unraisablehook = previous_unraisable
         if disarm is not None:
             disarm()
     if _sink_abandoned():  # the interpreter's shutdown would block forever dropping it
