@@ -453,18 +453,42 @@ def count_running(out_root: Path) -> int:
     return sum(1 for d in Path(out_root).glob(f"*/.*{PARTIAL_MARK}*") if d.is_dir())
 
 
+def _file_id(p: Path) -> tuple[int, int] | None:
+    try:
+        st = p.stat()
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino
+
+
 def _connect_ray(address: str | None, *, workers: int, cpus_per_job: float) -> bool:
     """Connect to ``address``, or start a loopback-only local runtime; True if started here."""
     if address is None:
         # Every Ray process listens on 127.0.0.1 only; no usage statistics leave the machine.
         os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    import logging
+    import signal
+    import threading
 
     import ray
 
     if ray.is_initialized():
         return False
+
+    ours = signal.getsignal(signal.SIGTERM)  # ray.init replaces it with sys.exit(15) and a C++ stack dump
+    try:
+        _ray_init(ray, address, workers=workers, cpus_per_job=cpus_per_job)
+    except SystemExit:  # a SIGTERM during ray.init, through Ray's handler
+        raise KeyboardInterrupt from None
+    finally:
+        if ours is not None and threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, ours)  # Ctrl-C and SIGTERM end a batch the same way (exit 130)
+    return True
+
+
+def _ray_init(ray, address: str | None, *, workers: int, cpus_per_job: float) -> None:
+    import logging
+
     if address is None:
         import resource
 
@@ -484,7 +508,6 @@ def _connect_ray(address: str | None, *, workers: int, cpus_per_job: float) -> b
             ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING, namespace="uav-replay")
         except (ConnectionError, ValueError, RuntimeError) as e:
             raise UsageError(f"--ray {address}: cannot connect to a Ray cluster there: {e}") from None
-    return True
 
 
 def _error_text(e: BaseException) -> tuple[str, str]:
@@ -545,6 +568,7 @@ def run_batch(recordings: Sequence[str | os.PathLike], out_root: str | os.PathLi
     except OSError as e:
         raise write_error(root, e) from None
     lock = _lock(root)
+    lock_id = _file_id(root / BOOKKEEPING_DIR / "lock")  # its name is checked while jobs run
     try:
         batch_id = uuid.uuid4().hex
         jobs = plan_jobs(recordings, sets, root, config_path=config_path, images=images, plots=plots,
@@ -561,7 +585,7 @@ def run_batch(recordings: Sequence[str | os.PathLike], out_root: str | os.PathLi
         try:
             if todo:
                 interrupted = _drive(todo, root, failed, skipped=skipped, total=len(jobs), cpus_per_job=cpus_per_job,
-                                     max_retries=max_retries, progress=progress, batch_id=batch_id)
+                                     max_retries=max_retries, progress=progress, batch_id=batch_id, lock_id=lock_id)
         finally:
             if started_here:
                 import ray
@@ -577,7 +601,8 @@ def run_batch(recordings: Sequence[str | os.PathLike], out_root: str | os.PathLi
 
 
 def _drive(todo: list[BatchJob], root: Path, failed: list[FailedJob], *, skipped: int, total: int,
-           cpus_per_job: float, max_retries: int, progress: bool, batch_id: str) -> bool:
+           cpus_per_job: float, max_retries: int, progress: bool, batch_id: str,
+           lock_id: tuple[int, int] | None = None) -> bool:
     """Submit ``todo``, follow it to the end with a progress bar; True if interrupted (Ctrl-C)."""
     import ray
     from ray.exceptions import RayError
@@ -593,9 +618,15 @@ def _drive(todo: list[BatchJob], root: Path, failed: list[FailedJob], *, skipped
                             refresh=True)
 
     post()
+    lock_path = root / BOOKKEEPING_DIR / "lock"
     try:
         while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
+            if lock_id is not None and _file_id(lock_path) != lock_id:  # OUTDIR removed (or its lock): nothing is written where asked
+                for other in pending:
+                    ray.cancel(other, force=True)
+                gone = "folder removed" if not root.is_dir() else "its lock file removed"
+                raise OutputWriteError(f"cannot write {root}: {gone}; batch stopped, {len(pending)} jobs cancelled")
+            ready, _ = ray.wait(list(pending), num_returns=1, timeout=0.5)
             for ref in ready:
                 job = pending.pop(ref)
                 try:

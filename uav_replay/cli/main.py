@@ -92,15 +92,17 @@ def _arm_interrupt_deadline(command: str):
         return None
 
     def watch() -> None:
-        while True:
-            try:
+        try:
+            while True:
                 data = os.read(r, 64)
-            except OSError:
-                return
-            if not data:
-                return  # disarmed
-            if signal.SIGINT in data or signal.SIGTERM in data:
-                break
+                if not data:
+                    return  # disarmed
+                if signal.SIGINT in data or signal.SIGTERM in data:
+                    break
+        except OSError:
+            return
+        finally:
+            os.close(r)
         time.sleep(INTERRUPT_GRACE_S)
         left = ", ".join(map(str, open_partials())) or "no partial file"
         hard_exit(f"interrupted; the outputs could not be finished within {INTERRUPT_GRACE_S:.0f} s of the "

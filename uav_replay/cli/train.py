@@ -79,14 +79,43 @@ def run(args: argparse.Namespace) -> int:
     except OSError as e:
         raise write_error(out.parent, e) from None
     lock = PartialLock(out)  # held while training: a second `train -o` the same file is refused
+    watch = _FolderWatch(lock)
     try:
         return _train(args, out, lock)
+    except KeyboardInterrupt:
+        if watch.cause is None:
+            raise
+        raise OutputWriteError(f"cannot write {out}: {watch.cause}") from None
     except OutputWriteError as e:
         ckpt = out.with_name(out.name + ".checkpoint")
         kept = f"; the last checkpoint is complete: {ckpt}" if ckpt.is_file() else ""
         raise OutputWriteError(f"{e}{kept}") from None
     finally:
+        watch.stop.set()
         lock.discard()  # the lock's own empty OUT.partial
+
+
+class _FolderWatch:
+    """Interrupts training (``_thread.interrupt_main``) when the output's folder goes: a step
+    takes 0.7 s on 2 idle cores and 20 s on loaded ones, too long to wait for the next check."""
+
+    def __init__(self, lock: PartialLock, *, every_s: float = 0.5) -> None:
+        import threading
+
+        self.cause: str | None = None
+        self.stop = threading.Event()
+
+        def run() -> None:
+            import _thread
+
+            while not self.stop.wait(every_s):
+                gone = lock.gone()
+                if gone is not None:
+                    self.cause = gone
+                    _thread.interrupt_main()
+                    return
+
+        threading.Thread(target=run, name="uav-replay-train-folder", daemon=True).start()
 
 
 def _gone(lock: PartialLock) -> None:
