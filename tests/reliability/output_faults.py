@@ -90,8 +90,11 @@ class FaultOutcome:
 
     @property
     def message(self) -> str:
+        """The command's last line on stderr; for ``run``'s interrupt, its summary's first line (stdout)."""
         lines = self.error_lines
-        return lines[-1] if lines else ""
+        if lines:
+            return lines[-1]
+        return next((ln for ln in self.stdout.splitlines() if ln.startswith("interrupted")), "")
 
 
 @dataclass(frozen=True)
