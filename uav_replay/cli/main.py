@@ -122,7 +122,8 @@ def _unraisable(u) -> None:
     while an error unwinds) would print "Exception ignored in ..." with a traceback and be lost;
     it is delivered again to the main thread instead. Other ignored errors: one line."""
     if u.exc_type is not None and issubclass(u.exc_type, KeyboardInterrupt):
-        _thread.interrupt_main()
+        if _in_command[0]:  # after the command the process is ending anyway: nothing to stop
+            _thread.interrupt_main()
         return
     print(f"uav-replay: warning: ignored {getattr(u.exc_type, '__name__', 'error')} in {u.object!r}: "
           f"{u.exc_value}", file=sys.stderr)
@@ -133,7 +134,18 @@ def _sink_abandoned() -> bool:
     return rrd is not None and rrd.abandoned()
 
 
+_in_command = [False]
+
+
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # a second Ctrl-C / SIGTERM while the command was ending
+        print("uav-replay: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def _main(argv: list[str] | None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     only = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(only if only in COMMANDS else None)
@@ -151,6 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     disarm = _arm_interrupt_deadline(args.command)
     previous_unraisable, sys.unraisablehook = sys.unraisablehook, _unraisable
     code = 1
+    _in_command[0] = True
     try:
         code = int(args.func(args) or 0)
     except UavReplayError as e:
@@ -168,6 +181,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"uav-replay {args.command}: error: cannot write {where}: {cause_text(e, where)}", file=sys.stderr)
         code = OutputWriteError.exit_code
     finally:  # a SIGTERM after the work is done must not become a KeyboardInterrupt in the shutdown
+        _in_command[0] = False
         if previous is not None:  # None: the previous handler was not installed from Python
             signal.signal(signal.SIGTERM, previous)
         signal.signal(signal.SIGXFSZ, previous_xfsz)
