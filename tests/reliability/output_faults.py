@@ -210,6 +210,13 @@ def _output_folder(command: str, marker: Path, out: Path) -> Path:
     return marker.parent if command in ("frame", "demo") else out
 
 
+def _fsize_limit(limit: int):
+    """A ``preexec_fn`` that puts the child under ``RLIMIT_FSIZE`` = ``limit`` bytes."""
+    def preexec() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+    return preexec
+
+
 def _writing(marker: Path, command: str) -> bool:
     """The command is writing: its first output exists (and, for a stream file, has grown)."""
     try:
@@ -247,8 +254,7 @@ def provoke(command: str, fault: str, inp: Inputs, work: Path, *, limit_s: float
         else:
             out.chmod(0o555)
     elif fault == "fsize":
-        def preexec() -> None:
-            resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+        preexec = _fsize_limit(limit)
     elif fault == "busy":
         if command == "batch":  # its lock is OUTDIR/.batch/lock
             import fcntl

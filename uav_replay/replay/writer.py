@@ -18,8 +18,9 @@ from mcap.writer import CompressionType
 from mcap_ros2.writer import Writer as Ros2Writer
 
 from uav_replay.errors import OutputExistsError
-from uav_replay.outputs import PartialLock
-from uav_replay.outputs import partial_path as partial_path  # re-exported: callers name the .partial
+from uav_replay.outputs import PartialLock, partial_path
+
+__all__ = ["RecordingWriter", "partial_path"]  # partial_path: callers name the .partial
 from uav_replay.schemas import ros2
 from uav_replay.schemas.contract import DEFAULT_CONTRACT, Contract, Role
 from uav_replay.schemas.records import Record
