@@ -418,9 +418,9 @@ class FileSink:
     rerun-sdk 0.41 reports a failed write of its file sink only in its own log (``Failed to write
     log stream to ...: No space left on device (os error 28)``) and then consumes nothing: a flush
     times out (``RuntimeError``), and ``disconnect()``, ``flush()`` without a timeout and dropping
-    the recording block forever (measured on a full 20 MB tmpfs: all three still blocked after
-    20-60 s, when they were killed; the GIL is released meanwhile). So every wait here is bounded, progress is the file's
-    growth, and a file that did not grow for ``stall_s`` while data was pending is a fault whose
+    the recording block forever (measured on a full 20 MB tmpfs: all three still blocked when
+    killed after 20-60 s; the GIL is released meanwhile). So every wait here is bounded, progress
+    is the file's growth, and a file that did not grow for ``stall_s`` while data was pending is a fault whose
     cause :func:`uav_replay.outputs.why_stalled` finds (name gone, file size limit, free space, a
     probe write's errno). The name is also checked on every send: a removed folder raises no
     error at all (the sink writes on into the unlinked file).
