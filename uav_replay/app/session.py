@@ -1,14 +1,18 @@
 """One whole review run as a library call: source -> check -> runner -> Rerun sink -> report.
 
 ``run_recording`` is what ``uav-replay run``, ``demo`` and ``batch`` call. It writes the ``.rrd``
-under a temporary name and renames it when complete; an interrupt (KeyboardInterrupt, which the
-CLI also raises on SIGTERM) stops the replay, but the part done so far is still finished into a
-valid ``.rrd`` and report.
+under a temporary name (locked: a second writer of the same output is refused) and renames it
+when complete; an interrupt (KeyboardInterrupt, which the CLI also raises on SIGTERM) stops the
+replay, but the part done so far is still finished into a valid ``.rrd`` and report. A write that
+fails (the Rerun sink's included, whose errors the SDK does not raise: ``viz.rrd.FileSink``
+watches it) ends the run within seconds with :class:`~uav_replay.errors.OutputWriteError`, and
+what it leaves is removed or named in the message.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -16,6 +20,8 @@ from pathlib import Path
 from typing import Any
 
 from uav_replay.app.runner import Runner, RunParams
+from uav_replay.errors import OutputWriteError
+from uav_replay.outputs import PartialLock
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,7 +106,50 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
     :param compare: an A/B review (:class:`~uav_replay.app.compare.CompareSpec`): every bundle also
         goes through B's settings, logged beside A's with the disagreements marked, and the report
         gives both (``report.json`` key ``compare``). None: one pipeline.
+    :raises OutputBusyError: another process is writing ``outputs.rrd``.
+    :raises OutputWriteError: an output could not be written (full disk, folder removed, ...): the
+        ``.rrd.partial`` is removed, so is a report folder this run created (unless the ``.rrd`` was
+        complete by then); nothing incomplete is left under a final name.
     """
+    guard = _OutputGuard(outputs.report_dir)
+    try:
+        if outputs.rrd is not None and outputs.serve_url is None:  # first: a second writer is refused at once
+            guard.lock = PartialLock(outputs.rrd)
+        return _run_recording(paths, params=params, outputs=outputs, config_path=config_path, rate=rate,
+                              progress=progress, detector=detector, motion=motion, compare=compare, guard=guard)
+    except BaseException as e:
+        guard.abort(e)
+        raise
+
+
+class _OutputGuard:
+    """What a run has opened for writing, so that any error (or a second interrupt) stops the
+    sink within a bounded time and leaves nothing that looks finished."""
+
+    def __init__(self, report_dir: Path | None) -> None:
+        self.lock: PartialLock | None = None  # OUT.rrd.partial's, taken before any work
+        self.sink = None  # the rrd.FileSink, once opened
+        self.new_report_dir = report_dir if report_dir is not None and not report_dir.exists() else None
+        self.rrd: Path | None = None  # set once the .rrd is complete under its final name
+
+    def abort(self, error: BaseException) -> None:
+        left = ""
+        if self.sink is not None and self.rrd is None:
+            left = self.sink.abort()
+        elif self.lock is not None and self.sink is None:
+            left = self.lock.discard()
+        if self.new_report_dir is not None and self.rrd is None:  # this run made it: nothing in it is kept
+            shutil.rmtree(self.new_report_dir, ignore_errors=True)
+        if isinstance(error, OutputWriteError):
+            extra = left if left and left not in str(error) else ""
+            if self.rrd is not None:
+                extra = f"the recording itself is complete: {self.rrd}"
+            if extra:
+                error.args = (f"{error}; {extra}",)
+
+
+def _run_recording(paths, *, params: RunParams, outputs: RunOutputs, config_path: str | None, rate: float,
+                   progress: bool, detector: Any, motion: bool, compare: Any, guard: _OutputGuard) -> RunResult:
     from tqdm import tqdm
 
     from uav_replay.replay.check import check_recording
@@ -164,13 +213,11 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
             blueprint = compare_blueprint(compare.name, cameras=runner.cameras)
         else:
             blueprint = review_blueprint()
-        tmp = None
         if outputs.serve_url is not None:
             rec.connect_grpc(outputs.serve_url, default_blueprint=blueprint)
         elif outputs.rrd is not None:
-            tmp = outputs.rrd.with_name(outputs.rrd.name + ".partial")
-            rrd.save(rec, tmp, blueprint)
-        logger = ReviewLogger(rec, runner, images=outputs.images)
+            guard.sink = rrd.save(rec, outputs.rrd, blueprint, lock=guard.lock)  # into OUT.rrd.partial
+        logger = ReviewLogger(rec, runner, images=outputs.images, sink=guard.sink)
         logger_b = None if compare is None else ReviewLogger(rec, runner_b, images=outputs.images,
                                                              variant=compare.name, cols=logger.cols)
         sink = outputs.serve_url is not None or outputs.rrd is not None  # False: perception only (benchmarks)
@@ -225,6 +272,10 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
                 bar.update(bar.total - bar.n)  # the last frame comes before the recording's end
             bar.close()
         plots: dict[str, Path] = {}
+        if guard.sink is not None:
+            guard.sink.check()  # a sink that failed meanwhile ends the run here, before any plot
+        if interrupted:  # end soon: the sink first (bounded; a failed one surfaces here), then the plots
+            _finish(logger, logger_b)
         if outputs.report_dir is not None:
             # The sink encodes and writes on its own threads, seconds behind a fast replay such as
             # --passthrough: drawing the plots before the logger's finish (which waits for the
@@ -237,10 +288,8 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
                 t_dis = [(d.t_ns - (runner.t0_ns or 0)) / 1e9 for d in found.events]
                 plots["ab_error"] = write_compare_plot(runner.report, runner_b.report, outputs.report_dir,
                                                        b_name=compare.name, disagreement_t_s=t_dis)
-        if logger_b is not None:
-            logger_b.finish()  # B's trajectories; A's logger then sends every row and waits for the sink
-        logger.finish()
-        rec.flush()
+        if not interrupted:
+            _finish(logger, logger_b)  # bounded: a failed file sink raises OutputWriteError here at the latest
         warnings = list(src.warnings)
         stamps = src.stamps
         summary = runner.summary(recording=name, check={"passed": check.passed,
@@ -257,13 +306,9 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
             summary["motion_offsets"] = motion_report
     rec_s = 0.0 if t_first is None or last_t is None else (last_t - t_first) / 1e9
     rrd_path = None
-    if tmp is not None:
-        del rec, logger  # the file sink finishes when the stream is dropped
-        import gc
-
-        gc.collect()
-        os.replace(tmp, outputs.rrd)
-        rrd_path = outputs.rrd
+    if guard.sink is not None:  # the footer (bounded), then the rename into place
+        rrd_path = guard.rrd = guard.sink.close()
+    del rec, logger, logger_b
     wall = time.perf_counter() - t_wall
     summary["wall_s"] = wall
     summary["recording_s"] = rec_s
@@ -273,6 +318,13 @@ def run_recording(paths, *, params: RunParams = RunParams(), outputs: RunOutputs
         runner.report.summary = summary
         files = {**write_report(runner.report, outputs.report_dir, plots=False), **plots}
     return RunResult(summary, rrd_path, files, wall, rec_s, interrupted, warnings)
+
+
+def _finish(logger, logger_b) -> None:
+    """B's logger first (its trajectories), then A's, which sends every row and waits for the sink."""
+    if logger_b is not None:
+        logger_b.finish()
+    logger.finish()
 
 
 def _pct(v: float | None) -> str:

@@ -21,6 +21,7 @@ class ReviewLogger:
     """Stateful logger for one run: static calibration once, then every frame.
 
     :param images: log camera images (False = boxes and trajectories only: a tiny ``.rrd``).
+    :param sink: the recording's :class:`~uav_replay.viz.rrd.FileSink` (None: another sink).
     :param variant: the name of an A/B review's second setting (B): this logger then logs only
         what B computes (boxes in B's colours over A's image, mask, estimates, errors, modality,
         latencies) under B's paths (:mod:`uav_replay.viz.paths`), into A's logger's ``cols``;
@@ -32,15 +33,16 @@ class ReviewLogger:
     what the viewer displays at any time is the same, the row per empty entity per frame is not.
     """
 
-    def __init__(self, rec, rig: RigCalibration, *, images: bool = True, variant: str | None = None,
-                 cols: rrd.Columns | None = None) -> None:
+    def __init__(self, rec, rig: RigCalibration, *, images: bool = True, sink: rrd.FileSink | None = None,
+                 variant: str | None = None, cols: rrd.Columns | None = None) -> None:
         if variant is not None and cols is None:
             raise ValueError("a variant's logger writes into A's columns: expected cols")
         self.rec = rec
         self.rig = rig
         self.images = images
         self.variant = variant
-        self.cols = cols if cols is not None else rrd.Columns(rec)
+        # sink: its write faults are raised by the logging calls
+        self.cols = cols if cols is not None else rrd.Columns(rec, sink=sink)
         self._owns_cols = cols is None
         self._shown: set[str] = set()  # entities whose latest logged value is non-empty
         self._static_done: set[str] = set()
