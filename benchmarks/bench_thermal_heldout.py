@@ -37,6 +37,7 @@ import numpy as np
 
 from uav_replay.app.clip_eval import score_clip
 from uav_replay.app.clips import Split, iter_clip, list_clips
+from uav_replay.app.weights import load_verifier
 from uav_replay.pipeline.thermal import ThermalParams, clip_params, detect_thermal, roi_around_box
 
 from bench_thermal import _fps  # noqa: E402  (run as a script: benchmarks/ is on sys.path)
@@ -44,9 +45,9 @@ from bench_thermal import _fps  # noqa: E402  (run as a script: benchmarks/ is o
 IOU_HIT = 0.3
 
 
-def score_split(clips, params: ThermalParams) -> dict:
+def score_split(clips, params: ThermalParams, verifier=None) -> dict:
     """Hit rate over the drone clips' labelled frames, boxed rate over the negatives' frames, per clip."""
-    per = [score_clip(c, params, iou_hit=IOU_HIT) for c in clips]
+    per = [score_clip(c, params, iou_hit=IOU_HIT, verifier=verifier) for c in clips]
     drones = [p for p in per if not p.negative]
     negs = [p for p in per if p.negative]
     lab = sum(p.labelled for p in drones)
@@ -77,6 +78,19 @@ def throughput(clip, params: ThermalParams) -> dict:
         out[f"fps_track_roi_{key}"] = round(_fps(lambda f: detect_thermal(
             f, params=params, roi_xyxy=rois[next(it) % len(rois)]), fr, 5), 1)
     return out
+
+
+def verifier_rate(verifier) -> float:
+    """Patches scored per second, one detection at a time (as a track step asks), best of 5 x 200."""
+    img = np.random.default_rng(0).integers(0, 255, (256, 320), dtype=np.uint8)
+    box = np.array([[150.0, 120.0, 168.0, 133.0]])
+    best = 0.0
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for _ in range(200):
+            verifier.probabilities(img, box)
+        best = max(best, 200 / (time.perf_counter() - t0))
+    return round(best, 1)
 
 
 SIM_FAMILIES = {"default": None, "warm_fixtures": "recordings/warm_fixtures.toml"}
@@ -126,21 +140,25 @@ def main() -> None:
     ap.add_argument("--sim", type=Path, default=None, metavar="DIR",
                     help="also the simulator families (recordings written to / reused from DIR)")
     ap.add_argument("--sim-seeds", default="21", help="comma-separated seeds (none was tuned on)")
+    ap.add_argument("--verifier", type=Path, default=None, help="verifier weights (default: the shipped thermal one)")
+    ap.add_argument("--parts", default="held_out,train", help="comma list of held_out, train")
     ap.add_argument("--sim-duration", type=float, default=12.0, help="seconds per simulated recording")
     args = ap.parse_args()
-    configs = {"yen_paper": ThermalParams(), "clip_local": clip_params()}
+    configs = {"yen_paper": (ThermalParams(), None), "clip_local": (clip_params(), None),
+               "clip_local_verified": (clip_params(), load_verifier(args.verifier, modality="thermal"))}
     held = list_clips(args.data, "thermal", split=Split.HELD_OUT)
     train = list_clips(args.data, "thermal", split=Split.TRAIN)[::args.train_every]
     t0 = time.perf_counter()
     res: dict = {"data": args.data, "iou_hit": IOU_HIT, "held_out": {}, "train": {}}
-    for name, p in configs.items():
-        res["held_out"][name] = score_split(held, p)
-        print(name, "held out", {k: v for k, v in res["held_out"][name].items() if k != "per_clip"}, flush=True)
-    for name, p in configs.items():
-        res["train"][name] = score_split(train, p)
-        print(name, "train", {k: v for k, v in res["train"][name].items() if k != "per_clip"}, flush=True)
+    parts = set(args.parts.split(","))
+    for part, clips in (("held_out", held), ("train", train)):
+        for name, (p, v) in configs.items():
+            if part in parts:
+                res[part][name] = score_split(clips, p, v)
+                print(name, part, {k: x for k, x in res[part][name].items() if k != "per_clip"}, flush=True)
     probe = next(c for c in held if not c.negative)
-    res["throughput"] = {name: throughput(probe, p) for name, p in configs.items()}
+    res["throughput"] = {name: throughput(probe, p) for name, (p, v) in configs.items() if v is None}
+    res["throughput"]["verifier_patches_per_s"] = verifier_rate(configs["clip_local_verified"][1])
     if args.sim is not None:
         args.sim.mkdir(parents=True, exist_ok=True)
         res["sim_families"] = sim_families(args.sim, seeds=tuple(int(v) for v in args.sim_seeds.split(",")),

@@ -14,6 +14,7 @@ from uav_replay.app.clips import Clip, iter_clip
 from uav_replay.geometry import box_iou_xyxy
 from uav_replay.pipeline.thermal import ThermalParams
 from uav_replay.pipeline.thermal_track import ThermalTracker
+from uav_replay.pipeline.verify import CropVerifier
 
 CLIP_DT_S = 1 / 30  # the Svanström clips are 30 fps
 
@@ -31,15 +32,17 @@ class ClipScore:
     boxed: int
 
 
-def score_clip(clip: Clip, params: ThermalParams, *, iou_hit: float = 0.3, dt_s: float = CLIP_DT_S) -> ClipScore:
-    """One clip through a fresh :class:`ThermalTracker` with ``params``.
+def score_clip(clip: Clip, params: ThermalParams, *, iou_hit: float = 0.3, dt_s: float = CLIP_DT_S,
+               verifier: CropVerifier | None = None) -> ClipScore:
+    """One clip through a fresh :class:`ThermalTracker` with ``params`` (and ``verifier``: the
+    reported box is then the verified track's only).
 
     :raises ReplayError: the clip's video or labels cannot be read.
     """
-    tracker = ThermalTracker(params=params)
+    tracker = ThermalTracker(params=params, verifier=verifier)
     frames = labelled = hits = boxed = 0
     for f in iter_clip(clip):
-        box = tracker.step(f.image, dt_s=dt_s).track.box_xyxy_px
+        box = tracker.step(f.image, dt_s=dt_s).box_xyxy_px
         frames += 1
         boxed += box is not None
         truth = f.drone_boxes_xyxy_px

@@ -46,7 +46,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, default=None,
                    help=f"optimiser steps (default {d.steps}; {INIT_STEPS} with --init)")
     p.add_argument("--seed", type=int, default=d.seed, help=f"random seed (default {d.seed})")
-    p.add_argument("--batch", type=int, default=d.batch_size, help=f"patches per step (default {d.batch_size})")
+    p.add_argument("--batch", type=int, default=None,
+                   help=f"images (patches with --verifier) per step (default {d.batch_size}; 128 with --verifier)")
     p.add_argument("--lr", type=float, default=None, help=f"peak learning rate (default {d.lr}; {INIT_LR} with --init)")
     p.add_argument("--every-n", type=int, default=3, help="use every n-th camera frame of a recording (default 3)")
     p.add_argument("--modality", choices=("visible", "thermal"), default="visible",
@@ -58,6 +59,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="auto: CUDA when available, else CPU")
     p.add_argument("--checkpoint-every", type=int, default=250, metavar="N",
                    help="write WEIGHTS.checkpoint every N steps (0: never; default 250)")
+    p.add_argument("--verifier", action="store_true",
+                   help="train the crop verifier of --modality (second stage: drone or not) from the training "
+                        "clips of Svanström-layout folders, instead of the RGB detector")
     p.add_argument("--force", action="store_true", help="overwrite the output file")
     p.set_defaults(func=run)
 
@@ -81,9 +85,20 @@ def _save(payload: dict, path: Path) -> None:
 def run(args: argparse.Namespace) -> int:
     from uav_replay.pipeline.rgb_train import TrainParams
 
-    d = TrainParams()
-    steps = args.steps if args.steps is not None else (INIT_STEPS if args.init else d.steps)
-    lr = args.lr if args.lr is not None else (INIT_LR if args.init else d.lr)
+    if args.verifier:
+        from uav_replay.pipeline.verify_train import VerifierTrainParams
+
+        d = VerifierTrainParams()
+        if args.init is not None or args.sim_frames:
+            raise UsageError("expected no --init or --sim-frames with --verifier (it trains from clips), found them")
+        steps = args.steps if args.steps is not None else d.steps
+        lr = args.lr if args.lr is not None else d.lr
+        args.batch = args.batch if args.batch is not None else d.batch
+    else:
+        d = TrainParams()
+        steps = args.steps if args.steps is not None else (INIT_STEPS if args.init else d.steps)
+        lr = args.lr if args.lr is not None else (INIT_LR if args.init else d.lr)
+        args.batch = args.batch if args.batch is not None else d.batch_size
     out: Path = args.output
     if out.exists() and not args.force:
         raise OutputExistsError(f"{out} exists; pass --force to overwrite it")
@@ -95,6 +110,12 @@ def run(args: argparse.Namespace) -> int:
     for p in args.inputs:
         if not Path(p).exists():
             raise UsageError(f"expected a recording or a folder at {p}, found nothing")
+    if args.verifier:
+        from uav_replay.app.labels import is_clip_folder
+
+        for p in args.inputs:
+            if not is_clip_folder(Path(p)):
+                raise UsageError(f"expected a Svanström-layout clip folder for --verifier, found {p}")
     init = None
     if args.init is not None:
         from uav_replay.app.weights import load_detector
@@ -112,6 +133,8 @@ def run(args: argparse.Namespace) -> int:
     lock = PartialLock(out)  # held while training: a second `train -o` the same file is refused
     watch = _FolderWatch(lock)
     try:
+        if args.verifier:
+            return _train_verifier(args, out, lock, steps=steps, lr=lr)
         return _train(args, out, lock, steps=steps, lr=lr, init=init)
     except KeyboardInterrupt:
         if watch.cause is None:
@@ -246,4 +269,60 @@ def _train(args: argparse.Namespace, out: Path, lock: PartialLock, *, steps: int
     print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB): {params.steps} steps x {params.batch_size} on {device} "
           f"in {total / 60:.1f} min ({meta['train_s'] / params.steps:.2f} s/step), "
           f"loss {result.losses[0]:.3f} -> {meta['final_loss']:.3f}")
+    return 0
+
+
+def _train_verifier(args: argparse.Namespace, out: Path, lock: PartialLock, *, steps: int, lr: float) -> int:
+    """Mine patches from the training clips (:mod:`uav_replay.app.verify_data`), fit the verifier."""
+    from dataclasses import asdict
+
+    import numpy as np
+    import torch
+    from tqdm import tqdm
+
+    from uav_replay.app.clips import Split, list_clips
+    from uav_replay.app.verify_data import MineParams, mine_clip
+    from uav_replay.pipeline.verify import PatchGeometry, make_verifier_payload
+    from uav_replay.pipeline.verify_train import VerifierTrainParams, train_verifier
+
+    t_start = time.monotonic()
+    clips = [c for p in args.inputs for c in list_clips(p, args.modality, split=Split.TRAIN)]
+    if not clips:
+        raise UsageError(f"expected {args.modality} training clips in {', '.join(map(str, args.inputs))}, found none")
+    detector = None
+    if args.modality == "visible":
+        from uav_replay.app.weights import load_detector
+
+        detector = load_detector(None)
+    mine, geometry = MineParams(rgb_every=args.clip_every), PatchGeometry()
+    patches, labels, per_clip = [], [], {}
+    for clip in tqdm(clips, desc="mine patches", unit="clip", dynamic_ncols=True):
+        cp = mine_clip(clip, detector=detector, params=mine, geometry=geometry)
+        patches.append(cp.patches)
+        labels.append(cp.labels)
+        per_clip[clip.name] = {"drone": int(cp.labels.sum()), "other": int(len(cp.labels) - cp.labels.sum())}
+        _gone(lock)
+    x, y = np.concatenate(patches), np.concatenate(labels)
+    print(f"{len(clips)} training clips: {len(y)} patches, {int(y.sum())} drone, {int(len(y) - y.sum())} other")
+    params = VerifierTrainParams(steps=steps, batch=args.batch, lr=lr, seed=args.seed)
+    bar = tqdm(total=params.steps, desc="train verifier", unit="step", dynamic_ncols=True)
+    t_train = time.monotonic()
+
+    def progress(step: int, loss: float) -> None:
+        bar.update(1)
+        if step % 20 == 0:
+            bar.set_postfix(loss=f"{loss:.3f}")
+            _gone(lock)
+
+    try:
+        result = train_verifier(x, y, params=params, progress=progress)
+    finally:
+        bar.close()
+    info = {"modality": args.modality, "inputs": [Path(p).name for p in args.inputs], "clips": per_clip,
+            "mine_params": asdict(mine), "train_params": asdict(params), "n_patches": int(len(y)),
+            "n_drone": int(y.sum()), "train_s": round(time.monotonic() - t_train, 1),
+            "final_loss": float(np.mean(result.losses[-50:])), "torch": str(torch.__version__)}
+    _save(make_verifier_payload(args.modality, params.width, geometry, result.state_dict, info), out)
+    print(f"wrote {out} ({out.stat().st_size / 1e3:.0f} kB): {params.steps} steps x {params.batch} patches in "
+          f"{(time.monotonic() - t_start) / 60:.1f} min, loss {result.losses[0]:.3f} -> {info['final_loss']:.3f}")
     return 0

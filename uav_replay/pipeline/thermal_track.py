@@ -23,7 +23,7 @@ the fixture changes the blob's box (IoU under ``zone_iou``) and is not withheld.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -31,6 +31,7 @@ from uav_replay.geometry import box_iou_xyxy
 from uav_replay.pipeline.thermal import (BackgroundParams, ThermalBackground, ThermalParams, ThermalResult,
                                          detect_thermal, roi_around_box)
 from uav_replay.pipeline.track import BoxTracker, TrackerInput, TrackerOutput, TrackerParams
+from uav_replay.pipeline.verify import CropVerifier, TrackVerifier, VerifierParams
 
 
 @dataclass(frozen=True, slots=True)
@@ -131,14 +132,24 @@ def track_exclusions(track: TrackerOutput, cue: FixtureCue | None = None) -> np.
 class ThermalTrackStep:
     """One frame: the detector's result and the tracker's output (``track.box_xyxy_px`` is the box).
 
-    :param withheld: ``(N,)`` bool, detections withheld as a known fixture (:class:`FixtureCue`).
+    :param withheld: ``(N,)`` bool, detections withheld as a known fixture (:class:`FixtureCue`)
+        or gated by the verifier.
     :param fixture_found: this step found the track to hold a fixture.
+    :param verified: with a verifier, whether the track's evidence says drone (None: no verifier).
+    :param probabilities: ``(N,)`` the verifier's probability for each detection (empty without one).
     """
 
     detection: ThermalResult
     track: TrackerOutput
     withheld: np.ndarray
     fixture_found: bool
+    verified: bool | None = None
+    probabilities: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def box_xyxy_px(self) -> np.ndarray | None:
+        """The box to report: the track's, unless the verifier has not (yet) verified the track."""
+        return None if self.verified is False else self.track.box_xyxy_px
 
 
 class ThermalTracker:
@@ -147,13 +158,17 @@ class ThermalTracker:
     :param params: detector tuning. :param tracker: tracker tuning (the runner's thermal default).
     :param background: background model tuning, or None for no background rejection.
     :param fixtures: the warm-fixture cue's tuning, or None for no cue.
+    :param verifier: a thermal :class:`CropVerifier` (:mod:`uav_replay.pipeline.verify`) that gates
+        the detections and the reported box, or None for none. :param verify: its tuning.
     """
 
     def __init__(self, *, params: ThermalParams = ThermalParams(),
                  tracker: TrackerParams = TrackerParams(birth_hits=2, max_misses=5),
                  background: BackgroundParams | None = BackgroundParams(),
-                 fixtures: FixtureParams | None = FixtureParams()) -> None:
+                 fixtures: FixtureParams | None = FixtureParams(),
+                 verifier: CropVerifier | None = None, verify: VerifierParams = VerifierParams()) -> None:
         self.params = params
+        self.verifier = TrackVerifier(verifier, verify) if verifier is not None else None
         self.fixtures = FixtureCue(fixtures) if fixtures is not None else None
         self.tracker = BoxTracker(tracker)
         self._bg_params = background
@@ -174,10 +189,14 @@ class ThermalTracker:
             det = detect_thermal(img, params=self.params, background=self.background)
         cue = self.fixtures
         scores = cue.gate_scores(det.boxes_xyxy_px, det.scores) if cue is not None else det.scores
+        prob = np.zeros(0)
+        if self.verifier is not None:
+            scores, prob = self.verifier.gate_scores(img, det.boxes_xyxy_px, scores)
         out = self.tracker.step(TrackerInput(dt_s, det.boxes_xyxy_px, scores))
         found = cue.update(out, det, det.boxes_xyxy_px, dt_s=dt_s) if cue is not None else False
+        verified = None if self.verifier is None else self.verifier.judge(out.track_id, out.chosen_index, prob)
         if self.background is not None:  # never learn the confirmed track (a hovering drone stays foreground)
             self.background.observe(img, dt_s=0.0 if self._first else dt_s, exclude_xyxy_px=track_exclusions(out, cue),
                                     fit=det.background_fit)
         self._first = False
-        return ThermalTrackStep(det, out, scores < 0, found)
+        return ThermalTrackStep(det, out, np.asarray(scores) < 0, found, verified, prob)
