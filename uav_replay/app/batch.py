@@ -346,6 +346,11 @@ def _connect_ray(address: str | None, *, workers: int, cpus_per_job: float) -> b
         # Every Ray process listens on 127.0.0.1 only; no usage statistics leave the machine.
         os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    # Ray's C++ core installs Abseil's failure signal handler for SIGTERM in this process during
+    # ray.init: a SIGTERM there printed "*** SIGTERM received ***" and a stack dump on our stderr
+    # and aborted 3 s later (exit -6; measured: SIGTERM 4 s after the lock). Off (read when ray is
+    # first imported; RAY_DISABLE_FAILURE_SIGNAL_HANDLER=0 brings it back, for its workers too).
+    os.environ.setdefault("RAY_DISABLE_FAILURE_SIGNAL_HANDLER", "1")
     import signal
     import threading
 
@@ -354,14 +359,34 @@ def _connect_ray(address: str | None, *, workers: int, cpus_per_job: float) -> b
     if ray.is_initialized():
         return False
 
-    ours = signal.getsignal(signal.SIGTERM)  # ray.init replaces it with sys.exit(15) and a C++ stack dump
+    # A Ctrl-C / SIGTERM is held while ray.init runs and acted on right after it (shutdown, then
+    # KeyboardInterrupt: exit 130). Measured, SIGTERM n s after the batch's lock: raised inside
+    # ray.init once its core worker is half made, the driver died at exit with SIGSEGV (-11, 5 s
+    # after the signal; n = 4, 5); through Ray's own handler (``sys.exit(15)``, which ray.init
+    # installs) the SystemExit was lost in a finalizer and the batch ran on to the 8 s deadline (n = 0.5).
+    held: list[int] = []
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = {}
+    if main_thread:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, lambda signum, frame: held.append(signum))
+    ray_utils = getattr(getattr(ray, "_private", None), "utils", None)
+    rays_setter = getattr(ray_utils, "set_sigterm_handler", None)
+    if main_thread and rays_setter is not None:
+        ray_utils.set_sigterm_handler = lambda handler: None  # keep the holding handler in place
     try:
         _ray_init(ray, address, workers=workers, cpus_per_job=cpus_per_job)
-    except SystemExit:  # a SIGTERM during ray.init, through Ray's handler
+    except SystemExit:  # a SIGTERM during ray.init through Ray's handler (a Ray without that setter)
         raise KeyboardInterrupt from None
     finally:
-        if ours is not None and threading.current_thread() is threading.main_thread():
-            signal.signal(signal.SIGTERM, ours)  # Ctrl-C and SIGTERM end a batch the same way (exit 130)
+        if rays_setter is not None:
+            ray_utils.set_sigterm_handler = rays_setter
+        for sig, handler in previous.items():
+            if handler is not None:  # None: not installed from Python, nothing to restore
+                signal.signal(sig, handler)
+    if held:  # the runtime is up: end it as an interrupted batch would
+        ray.shutdown()
+        raise KeyboardInterrupt
     return True
 
 
@@ -464,7 +489,8 @@ def run_batch(recordings: Sequence[str | os.PathLike], out_root: str | os.PathLi
         try:
             if todo:
                 interrupted = _drive(todo, root, failed, skipped=skipped, total=len(jobs), cpus_per_job=cpus_per_job,
-                                     max_retries=max_retries, progress=progress, batch_id=batch_id, lock_id=lock_id)
+                                     max_retries=max_retries, progress=progress, batch_id=batch_id, lock_id=lock_id,
+                                     runtime_ours=started_here)
         finally:
             if started_here:
                 import ray
@@ -481,8 +507,12 @@ def run_batch(recordings: Sequence[str | os.PathLike], out_root: str | os.PathLi
 
 def _drive(todo: list[BatchJob], root: Path, failed: list[FailedJob], *, skipped: int, total: int,
            cpus_per_job: float, max_retries: int, progress: bool, batch_id: str,
-           lock_id: tuple[int, int] | None = None) -> bool:
-    """Submit ``todo``, follow it to the end with a progress bar; True if interrupted (Ctrl-C)."""
+           lock_id: tuple[int, int] | None = None, runtime_ours: bool = False) -> bool:
+    """Submit ``todo``, follow it to the end with a progress bar; True if interrupted (Ctrl-C).
+
+    :param runtime_ours: the Ray runtime was started by this batch and is shut down after it (its
+        workers with it): jobs are then stopped by that shutdown, never cancelled (see :func:`_stop`).
+    """
     import ray
     from ray.exceptions import RayError
     from tqdm import tqdm
@@ -501,20 +531,18 @@ def _drive(todo: list[BatchJob], root: Path, failed: list[FailedJob], *, skipped
     try:
         while pending:
             if lock_id is not None and _file_id(lock_path) != lock_id:  # OUTDIR removed (or its lock): nothing is written where asked
-                for other in pending:
-                    ray.cancel(other, force=True)
+                _stop(pending, runtime_ours=runtime_ours)
                 gone = "folder removed" if not root.is_dir() else "its lock file removed"
-                raise OutputWriteError(f"cannot write {root}: {gone}; batch stopped, {len(pending)} jobs cancelled")
+                raise OutputWriteError(f"cannot write {root}: {gone}; batch stopped, {len(pending)} jobs not finished")
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=0.5)
             for ref in ready:
                 job = pending.pop(ref)
                 try:
                     outcome = ray.get(ref)
                     if outcome.write_error is not None:  # the output disk failed: every job would
-                        for other in pending:
-                            ray.cancel(other, force=True)
+                        _stop(pending, runtime_ours=runtime_ours)
                         raise OutputWriteError(f"job {job.key}: {outcome.write_error}; batch stopped, "
-                                               f"{len(pending)} jobs cancelled, finished jobs kept")
+                                               f"{len(pending)} jobs not finished, finished jobs kept")
                     done_n += 1
                 except RayError as e:
                     one, full = _error_text(e)
@@ -525,12 +553,32 @@ def _drive(todo: list[BatchJob], root: Path, failed: list[FailedJob], *, skipped
                 bar.update(1)
             post()
     except KeyboardInterrupt:
-        for ref in pending:
-            ray.cancel(ref, force=True)
+        _stop(pending, runtime_ours=runtime_ours)
         return True
     finally:
         bar.close()
     return False
+
+
+def _stop(pending, *, runtime_ours: bool) -> None:
+    """Stop the jobs of ``pending`` (object refs) that have not finished.
+
+    On a runtime of our own nothing is cancelled: ``ray.shutdown()`` (in :func:`run_batch`) ends its
+    workers anyway, and a ``ray.cancel`` whose task is finishing at that moment kills the driver
+    (Ray 2.61: "Check failed: it != submissible_tasks_.end() Tried to complete task that was not
+    pending" and a C++ stack dump, exit 1; the task's reply races the cancel, cf. ray-project/ray
+    PR #54798 for the same race on retries). Measured: SIGTERM the moment the job's disk is full
+    (``scripts/fault_matrix.py --commands batch --faults fullterm``) hit it in 2 of 6 runs.
+    On a cluster the jobs must be cancelled (they would run on); finished ones are left out first,
+    which narrows that race to a reply in flight during these few calls.
+    """
+    import ray
+
+    if runtime_ours or not pending:
+        return
+    _, running = ray.wait(list(pending), num_returns=len(pending), timeout=0)
+    for ref in running:
+        ray.cancel(ref, force=True)
 
 
 # -- aggregate -----------------------------------------------------------------------------------
@@ -734,6 +782,13 @@ def _bars(ax, sets: list[str], groups: list[tuple[str, str]], summary: Mapping[s
     ax.grid(axis="y", alpha=0.3, zorder=0)
 
 
+def _legend(ax) -> None:
+    """A legend when there are bars: with no finished job there are none, and matplotlib would warn
+    on stderr ("No artists with labels found") under the batch's one line."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
+
+
 def write_plots(out_root: Path, summary: Mapping[str, Any]) -> list[Path]:
     """``summary_detection.png`` (correct rate, fps) and ``summary_mae.png`` (MAE per axis) per set."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -747,7 +802,7 @@ def write_plots(out_root: Path, summary: Mapping[str, Any]) -> list[Path]:
     _bars(a1, sets, [("rgb.correct_rate", "RGB"), ("thermal.correct_rate", "thermal")], summary, 100.0)
     a1.set_ylabel("correct rate (%)")
     a1.set_title("detection correct rate (mean ± std, dots = recordings)")
-    a1.legend(fontsize=8)
+    _legend(a1)
     _bars(a2, sets, [("rgb.fps", "RGB"), ("thermal.fps", "thermal")], summary, 1.0)
     a2.set_ylabel("detector fps")
     a2.set_title("detector throughput")
@@ -760,7 +815,7 @@ def write_plots(out_root: Path, summary: Mapping[str, Any]) -> list[Path]:
     for ax, a in zip(fig.subplots(1, 3), "xyz"):
         _bars(ax, sets, [(f"{s}.mae_{a}_mm", s) for s in ("rgb", "thermal", "fused")], summary, 1.0)
         ax.set_title(f"position MAE {a.upper()} (mm)")
-    fig.axes[0].legend(fontsize=8)
+    _legend(fig.axes[0])
     fig.tight_layout()
     p = out_root / "summary_mae.png"
     atomic_save(p, fig.savefig)

@@ -12,9 +12,11 @@ set's keys. Exit codes: 0 all jobs finished; 1 some job failed; 2 bad arguments;
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from uav_replay.cli.run import add_pipeline_arguments
+from uav_replay.errors import EXIT_INTERRUPTED
 
 
 def register(subparsers) -> None:
@@ -51,6 +53,8 @@ def run(args: argparse.Namespace) -> int:
                        workers=args.batch_workers, cpus_per_job=args.cpus_per_job, config_path=args.config,
                        images=not args.no_images, plots=args.job_plots, progress=not args.no_progress)
     print(result.summary_text())
-    if result.interrupted:
-        return 130
+    if result.interrupted:  # one line on stderr, as every other command's interrupt
+        print(f"uav-replay batch: interrupted; {result.finished} of {result.jobs} jobs finished (kept), the others "
+              f"stopped and not kept", file=sys.stderr)
+        return EXIT_INTERRUPTED
     return 1 if result.failed else 0
