@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     results: list[FaultOutcome] = []
     skipped: dict[tuple[str, str], str] = {}
     with tempfile.TemporaryDirectory(prefix="uav_replay_faults_") as tmp:
-        inp = make_inputs(Path(tmp) / "inputs", train="train" in commands)
+        inp = make_inputs(Path(tmp) / "inputs", train="train" in commands, recover="recover" in commands)
         for command in commands:
             for fault in faults:
                 why = skip_reason(fault)

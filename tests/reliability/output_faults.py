@@ -41,6 +41,10 @@ FSIZE_LIMIT_BYTES = 1 << 20
 # commands whose whole output fits in 1 MB: (file system size, file size limit) in bytes
 SMALL_OUTPUT = {"frame": (96 * 1024, 16 * 1024)}
 TRIGGER_DELAY_S = 0.5
+# recover's mid-run faults need a recover that lasts: the 4 s input (2.6 MB) is recovered in 0.2 s,
+# before any fault lands; a 120 s one (75 MB, 47k messages, made in ~6 s) takes ~2.5 s here
+RECOVER_LONG_S = 120.0
+RAY_FIRST_START = "Generated new authentication token"  # Ray's C++ log, once per HOME
 LIMIT_S = 120.0  # a command still running after this is a hang (killed, reported as such)
 
 
@@ -86,7 +90,8 @@ class FaultOutcome:
 
     @property
     def error_lines(self) -> list[str]:
-        return [ln for ln in self.stderr.splitlines() if ln.strip()]
+        """stderr's lines, less Ray's own on its first start under a HOME (README "Output faults")."""
+        return [ln for ln in self.stderr.splitlines() if ln.strip() and RAY_FIRST_START not in ln]
 
     @property
     def message(self) -> str:
@@ -102,16 +107,18 @@ class Inputs:
     recording: Path  # a short write_base recording (thermal 160x128, 30 Hz)
     home: Path
     sim_recording: Path | None = None  # a simulated one (train needs its truth for labels)
+    long_recording: Path | None = None  # a RECOVER_LONG_S write_base one: recover's mid-run faults
 
 
-def make_inputs(root: Path, *, duration_s: float = 4.0, train: bool = False) -> Inputs:
-    """The input recordings, made once; ``train``: also a 1 s simulated recording (slow: ~10 s)."""
+def make_inputs(root: Path, *, duration_s: float = 4.0, train: bool = False, recover: bool = False) -> Inputs:
+    """The input recordings, made once; ``train``: also a 1 s simulated recording (slow: ~10 s);
+    ``recover``: also the long recording of recover's mid-run faults (~6 s, 75 MB)."""
     root.mkdir(parents=True, exist_ok=True)
     rec = write_base(root / "in.mcap", duration_s=duration_s, chunk_size=64 * 1024)
     home = root / "home"
     home.mkdir(exist_ok=True)
     # matplotlib says "generated new fontManager" on its first use under a HOME: not a command's line
-    subprocess.run([sys.executable, "-c", "import matplotlib.pyplot"], env=_env(Inputs(rec, home)), check=True,
+    subprocess.run([sys.executable, "-c", "import matplotlib.pyplot"], env=command_env(Inputs(rec, home)), check=True,
                    capture_output=True)
     sim = None
     if train:
@@ -120,12 +127,26 @@ def make_inputs(root: Path, *, duration_s: float = 4.0, train: bool = False) -> 
         sim = root / "sim.mcap"
         if not sim.exists():
             simulate_to_file(sim, load_scenario("default", None), seed=3, duration_s=1.0)
-    return Inputs(rec, home, sim)
+    long = None
+    if recover:
+        long = root / "long.mcap"
+        if not long.exists():
+            write_base(long, duration_s=RECOVER_LONG_S, chunk_size=1 << 20)
+    return Inputs(rec, home, sim, long)
+
+
+def _source(command: str, inp: Inputs, *, paced: bool) -> Path:
+    """The recording ``command`` reads (and that must be left untouched)."""
+    if command == "train" and inp.sim_recording is not None:
+        return inp.sim_recording
+    if command == "recover" and paced and inp.long_recording is not None:
+        return inp.long_recording
+    return inp.recording
 
 
 def _args(command: str, inp: Inputs, out: Path, *, paced: bool) -> tuple[list[str], Path]:
     """CLI arguments writing under ``out``, and the file whose appearance means "writing now"."""
-    rec = str(inp.recording)
+    rec = str(_source(command, inp, paced=paced))
     if command == "simulate":
         return ["simulate", "-o", str(out / "sim.mcap"), "--duration", "1", "--no-progress"], out / "sim.mcap.partial"
     if command == "run":
@@ -138,7 +159,7 @@ def _args(command: str, inp: Inputs, out: Path, *, paced: bool) -> tuple[list[st
     if command == "recover":
         return ["recover", rec, "-o", str(out / "rec.mcap")], out / "rec.mcap.partial"
     if command == "train":
-        return (["train", str(inp.sim_recording or rec), "--steps", "3", "--batch", "1", "--every-n", "10", "-o", str(out / "w.pt")],
+        return (["train", rec, "--steps", "3", "--batch", "1", "--every-n", "10", "-o", str(out / "w.pt")],
                 out / "w.pt.partial")
     if command == "batch":
         return (["batch", rec, "-o", str(out / "batch"), "--cameras", "thermal", "--workers", "1", "--no-progress"],
@@ -148,7 +169,7 @@ def _args(command: str, inp: Inputs, out: Path, *, paced: bool) -> tuple[list[st
     raise ValueError(f"unknown command {command!r}")
 
 
-def _env(inp: Inputs) -> dict[str, str]:
+def command_env(inp: Inputs) -> dict[str, str]:
     env = dict(os.environ)
     env["HOME"] = str(inp.home)
     env["MPLCONFIGDIR"] = str(inp.home / "mpl")
@@ -200,7 +221,7 @@ def run_command(command: str, inp: Inputs, out: Path) -> subprocess.CompletedPro
     """``command`` writing under ``out`` with no fault (unpaced), to its end."""
     args, _ = _args(command, inp, out, paced=False)
     return subprocess.run([sys.executable, "-m", "uav_replay.cli.main", *args], capture_output=True, text=True,
-                          env=_env(inp), timeout=LIMIT_S)
+                          env=command_env(inp), timeout=LIMIT_S)
 
 
 def _output_folder(command: str, marker: Path, out: Path) -> Path:
@@ -239,7 +260,7 @@ def provoke(command: str, fault: str, inp: Inputs, work: Path, *, limit_s: float
     lock = None
     paced = fault in ("removed", "sigterm", "sigkill")
     args, marker = _args(command, inp, out, paced=paced)
-    source = inp.sim_recording if command == "train" and inp.sim_recording else inp.recording
+    source = _source(command, inp, paced=paced)
     before = _digest(source)
     preexec = None
     from_start = fault in ("readonly", "busy")
@@ -266,7 +287,7 @@ def provoke(command: str, fault: str, inp: Inputs, work: Path, *, limit_s: float
             lock = PartialLock(marker.with_name(marker.name[:-len(".partial")]))
     t0 = time.monotonic()
     proc = subprocess.Popen([sys.executable, "-m", "uav_replay.cli.main", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=_env(inp), preexec_fn=preexec)
+                            stderr=subprocess.PIPE, text=True, env=command_env(inp), preexec_fn=preexec)
     fault_t: list[float] = []
 
     def watch() -> None:

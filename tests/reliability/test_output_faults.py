@@ -9,11 +9,18 @@ under a final name. ``scripts/fault_matrix.py`` runs the whole command x fault m
 from __future__ import annotations
 
 import json
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 
-from tests.reliability.output_faults import FaultOutcome, make_inputs, provoke, run_command, skip_reason
-from uav_replay.errors import EXIT_INTERRUPTED, OutputBusyError, OutputWriteError
+from tests.reliability.output_faults import (RAY_FIRST_START, FaultOutcome, command_env, make_inputs, provoke,
+                                             run_command, skip_reason)
+from uav_replay.errors import EXIT_INTERRUPTED, EXIT_RECOVER_LOSSY, OutputBusyError, OutputWriteError
 from uav_replay.viz import readback
 
 FAULT_TO_EXIT_S = 10.0
@@ -117,3 +124,75 @@ def test_sigkill_leaves_only_a_partial_that_the_next_run_takes_over(inputs, tmp_
     assert again.returncode == 0, again.stderr
     assert (out / "run.rrd").is_file() and not (out / "run.rrd.partial").exists()
     assert readback.has_blueprint(out / "run.rrd")
+
+
+@pytest.fixture(scope="module")
+def long_inputs(tmp_path_factory):
+    """With the long recording that recover needs for a fault to land mid-run (~6 s to make)."""
+    return make_inputs(tmp_path_factory.mktemp("fault-inputs-long"), recover=True)
+
+
+@pytest.mark.parametrize("fault", ["removed", "sigterm", "sigkill"])
+def test_recover_meets_a_mid_run_fault_and_leaves_no_final_name(fault, long_inputs, tmp_path) -> None:
+    o = _provoke("recover", fault, long_inputs, tmp_path)  # asserts the fault landed while it ran
+    out = tmp_path / "work" / "out"
+    if fault == "removed":
+        assert o.exit_code == WRITE, o.stderr
+        _one_line(o, "rec.mcap.partial: folder removed", "nothing left")
+    elif fault == "sigterm":
+        assert o.exit_code == EXIT_INTERRUPTED, o.stderr
+        assert o.error_lines == [f"uav-replay recover: interrupted; {out / 'rec.mcap.partial'} removed"]
+        assert o.left == []
+    else:  # the killed writer's .partial only: a cut-off MCAP that recover itself reads back
+        assert o.left == ["rec.mcap.partial"]
+        salvage = subprocess.run([sys.executable, "-m", "uav_replay.cli.main", "recover", str(out / "rec.mcap.partial"),
+                                  "-o", str(tmp_path / "salvage.mcap")], capture_output=True, text=True,
+                                 env=command_env(long_inputs), timeout=120)
+        assert salvage.returncode == EXIT_RECOVER_LOSSY, salvage.stderr  # cut off where it was killed
+        assert int(re.search(r"kept (\d+) messages", salvage.stdout).group(1)) > 0, salvage.stdout
+        again = run_command("recover", long_inputs, out)  # same output: the dead writer's file is taken over
+        assert again.returncode == 0, again.stderr
+        assert (out / "rec.mcap").is_file() and not (out / "rec.mcap.partial").exists()
+
+
+def test_sigterm_on_the_full_file_system_ends_a_batch_with_one_line(inputs, tmp_path) -> None:
+    o = _provoke("batch", "fullterm", inputs, tmp_path)
+    assert o.exit_code in (WRITE, EXIT_INTERRUPTED), o.stderr  # whichever it met first
+    assert len(o.error_lines) == 1, o.error_lines  # no Ray C++ dump, no matplotlib warning
+    if o.exit_code == EXIT_INTERRUPTED:
+        assert o.message == "uav-replay batch: interrupted; 0 of 1 jobs finished (kept), the others stopped and not kept"
+    assert not any(".partial" in p for p in o.left), o.left  # the stopped job's folder is cleared
+    assert not any(p.endswith("run.rrd") for p in o.left), o.left
+
+
+def _children(pid: int) -> list[str]:
+    """The command names of ``pid``'s direct children (from /proc)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        try:
+            if d.name.isdigit() and int((d / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                out.append((d / "comm").read_text().strip())
+        except OSError:
+            continue
+    return out
+
+
+def test_sigterm_while_the_local_ray_runtime_starts_is_exit_130(inputs, tmp_path) -> None:
+    """The signal the moment Ray's raylet exists: ray.init is then making this driver's core worker."""
+    cmd = [sys.executable, "-m", "uav_replay.cli.main", "batch", str(inputs.recording), "-o", str(tmp_path / "b"),
+           "--cameras", "thermal", "--workers", "1", "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=command_env(inputs))
+    try:
+        deadline = time.monotonic() + 60
+        while "raylet" not in _children(proc.pid):
+            assert proc.poll() is None and time.monotonic() < deadline, "no raylet started"
+            time.sleep(0.01)
+        t = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        _, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert time.monotonic() - t <= FAULT_TO_EXIT_S
+    assert proc.returncode == EXIT_INTERRUPTED, stderr
+    assert [ln for ln in stderr.splitlines() if ln.strip() and RAY_FIRST_START not in ln] == ["uav-replay batch: interrupted"]

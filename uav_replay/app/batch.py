@@ -496,6 +496,10 @@ def run_batch(recordings: Sequence[str | os.PathLike], out_root: str | os.PathLi
                 import ray
 
                 ray.shutdown()
+                # its workers are gone: the folders of the jobs it stopped go too (they hold a full
+                # disk's space; measured, a SIGTERM the moment the disk filled left the job's
+                # run.rrd.partial, and summary.json then failed for want of space)
+                remove_partials(root)
         summary = aggregate(jobs, sets, failed=failed)
         files = write_summary(root, summary)
         finished = sum(1 for j in jobs if is_finished(j.out_dir))

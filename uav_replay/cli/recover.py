@@ -1,7 +1,8 @@
 """``uav-replay recover IN -o OUT [--force]``: write a repaired, re-indexed copy of a recording.
 
 Exit 0: everything was recovered; 3: the copy is lossy (some input was unreadable; each loss is
-printed); 1: nothing was recovered (no output written). IN is never modified; OUT is written as
+printed); 1: nothing was recovered (no output written); 130: interrupted (Ctrl-C / SIGTERM; the
+``OUT.partial`` is removed, nothing is written). IN is never modified; OUT is written as
 ``OUT.partial`` and renamed when complete.
 """
 
@@ -10,7 +11,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from uav_replay.errors import EXIT_OK, EXIT_RECOVER_LOSSY, ReplayError
+from uav_replay.errors import EXIT_INTERRUPTED, EXIT_OK, EXIT_RECOVER_LOSSY, ReplayError
+from uav_replay.outputs import partial_path
 
 EXIT_NOTHING = 1
 
@@ -38,6 +40,11 @@ def run(args: argparse.Namespace) -> int:
     except ReplayError as e:  # present but unreadable as MCAP: nothing to recover
         print(f"uav-replay recover: error: {e}; nothing recovered", file=sys.stderr)
         return EXIT_NOTHING
+    except KeyboardInterrupt:  # Ctrl-C / SIGTERM: recover() removed its .partial; say so
+        partial = partial_path(args.output)
+        left = f"{partial} left incomplete" if partial.exists() else f"{partial} removed"
+        print(f"uav-replay recover: interrupted; {left}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     for line in result.summary_lines():
         if not line.startswith("warning:"):  # warnings were logged to stderr as they were found
             print(line)
