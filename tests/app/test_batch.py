@@ -101,9 +101,11 @@ def _alive(pid: int) -> bool:
 
 
 def _finished_dirs(out: Path) -> dict[str, dict[str, tuple[int, int]]]:
-    """Every finished job folder -> {file: (inode, mtime_ns)}."""
+    """Every finished job folder -> {file: (inode, mtime_ns)}. A job's partial folder
+    (``.SET.partial-*``, which pathlib's ``*`` matches too) holds both files for a moment before
+    its rename: it is not finished (a kill in that moment, taken for one, failed the checks)."""
     return {f"{d.parent.name}/{d.name}": {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in d.iterdir()}
-            for d in sorted(out.glob("*/*")) if is_finished(d)}
+            for d in sorted(out.glob("*/*")) if not d.name.startswith(".") and is_finished(d)}
 
 
 @pytest.fixture(scope="module")
@@ -117,7 +119,7 @@ def batch(recordings, corrupt, sweep_file, tmp_path_factory):
     proc = subprocess.Popen(cmd, cwd=REPO, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
         deadline = time.monotonic() + 150
-        while not list(out.glob("*/*/report.json")):
+        while not _finished_dirs(out):  # a job folder renamed into place, not a report.json in a partial one
             assert proc.poll() is None, proc.stdout.read().decode()
             assert time.monotonic() < deadline, "no job finished in 150 s"
             time.sleep(0.05)
