@@ -42,7 +42,7 @@ FSIZE_LIMIT_BYTES = 1 << 20
 SMALL_OUTPUT = {"frame": (96 * 1024, 16 * 1024)}
 TRIGGER_DELAY_S = 0.5
 # recover's mid-run faults need a recover that lasts: the 4 s input (2.6 MB) is recovered in 0.2 s,
-# before any fault lands; a 120 s one (75 MB, 47k messages, made in ~6 s) takes ~2.5 s here
+# before any fault lands; a 120 s one (75 MB, 46,803 messages, made in ~6 s) takes 2.2-2.4 s here
 RECOVER_LONG_S = 120.0
 RAY_FIRST_START = "Generated new authentication token"  # Ray's C++ log, once per HOME
 LIMIT_S = 120.0  # a command still running after this is a hang (killed, reported as such)
