@@ -77,3 +77,21 @@ def test_abort_leaves_nothing(tmp_path) -> None:
             w.write(Role.RGB_EXPOSURE, ExposureRecord(1, "x", 100.0, 0.01), log_time_ns=1)
             raise RuntimeError("interrupted")
     assert not path.exists() and not partial_path(path).exists()
+
+
+def test_an_interrupt_while_aborting_still_removes_the_partial(tmp_path) -> None:
+    """The close in abort() flushes the buffered rest; a SIGTERM there (KeyboardInterrupt, as the
+    CLI turns it) must neither be lost nor leave the .partial."""
+    path = tmp_path / "r.mcap"
+    w = RecordingWriter(path)
+    w.write(Role.RGB_EXPOSURE, ExposureRecord(1, "x", 100.0, 0.01), log_time_ns=1)
+    real_close = w._file.close
+
+    def interrupted_close() -> None:
+        real_close()
+        raise KeyboardInterrupt
+
+    w._file.close = interrupted_close
+    with pytest.raises(KeyboardInterrupt):
+        w.abort()
+    assert not path.exists() and not partial_path(path).exists()

@@ -93,6 +93,9 @@ class RecordingWriter:
             self._file.close()
         except Exception:  # noqa: BLE001 - a full disk refuses the buffered rest: the error being handled is the one to report
             pass
+        except BaseException:  # a Ctrl-C / SIGTERM during that close: the .partial still goes (measured:
+            self._lock.discard()  # demo, SIGTERM as its disk filled, left demo.mcap.partial 1 run in 3)
+            raise
         return self._lock.discard()
 
     def __enter__(self) -> "RecordingWriter":
