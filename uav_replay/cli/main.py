@@ -120,13 +120,29 @@ def _arm_interrupt_deadline(command: str):
 def _unraisable(u) -> None:
     """``sys.unraisablehook``: a Ctrl-C / SIGTERM that lands in a finalizer (a generator closed
     while an error unwinds) would print "Exception ignored in ..." with a traceback and be lost;
-    it is delivered again to the main thread instead. Other ignored errors: one line."""
-    if u.exc_type is not None and issubclass(u.exc_type, KeyboardInterrupt):
-        if _in_command[0]:  # after the command the process is ending anyway: nothing to stop
-            _thread.interrupt_main()
-        return
-    print(f"uav-replay: warning: ignored {getattr(u.exc_type, '__name__', 'error')} in {u.object!r}: "
-          f"{u.exc_value}", file=sys.stderr)
+    it is delivered again to the main thread instead, once this hook has returned. Other ignored
+    errors: one line."""
+    _in_hook[0] += 1
+    try:
+        if u.exc_type is not None and issubclass(u.exc_type, KeyboardInterrupt):
+            if _in_command[0]:  # after the command the process is ending anyway: nothing to stop
+                threading.Thread(target=_interrupt_main_after_hook, name="uav-replay-reinterrupt", daemon=True).start()
+            return
+        print(f"uav-replay: warning: ignored {getattr(u.exc_type, '__name__', 'error')} in {u.object!r}: "
+              f"{u.exc_value}", file=sys.stderr)
+    finally:
+        _in_hook[0] -= 1
+
+
+def _interrupt_main_after_hook() -> None:
+    """``_thread.interrupt_main()`` once no hook runs. Called from the hook itself (the main thread),
+    it raised there at once: "Exception ignored in sys.unraisablehook" and a traceback, the
+    interrupt lost (measured: simulate, SIGTERM as its disk filled, 1 run in 9)."""
+    while _in_hook[0]:
+        time.sleep(0.001)
+    time.sleep(0.005)  # the hook's last instructions after its counter went down
+    if _in_command[0]:  # the command may have ended meanwhile (its error is then the one line)
+        _thread.interrupt_main()
 
 
 def _sink_abandoned() -> bool:
@@ -134,7 +150,16 @@ def _sink_abandoned() -> bool:
     return rrd is not None and rrd.abandoned()
 
 
-_in_command = [False]
+_in_command = [False]  # a command's function is running (an interrupt lost in a finalizer is re-raised)
+_in_hook = [0]  # _unraisable calls under way
+
+
+def _run_command(args: argparse.Namespace) -> int | None:
+    """The command's function; once it has returned or raised, no interrupt is re-raised."""
+    try:
+        return args.func(args)
+    finally:
+        _in_command[0] = False
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -165,7 +190,7 @@ def _main(argv: list[str] | None) -> int:
     code = 1
     _in_command[0] = True
     try:
-        code = int(args.func(args) or 0)
+        code = int(_run_command(args) or 0)
     except UavReplayError as e:
         print(f"uav-replay {args.command}: error: {e}", file=sys.stderr)
         code = e.exit_code
