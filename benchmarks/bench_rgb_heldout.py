@@ -103,10 +103,20 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=5, help="every n-th clip frame (default 5)")
     ap.add_argument("--parts", default="real,sim", help="comma list of real, sim")
     ap.add_argument("--sim-frames", type=int, default=200, help="frames per held-out family (default 200)")
+    ap.add_argument("--verifier", type=Path, default=None, metavar="PT",
+                    help="also gate each accepted box with this visible crop verifier (p >= --min-p)")
+    ap.add_argument("--min-p", type=float, default=0.5, help="the verifier's probability a box needs (default 0.5)")
     ap.add_argument("--out", default="rgb_heldout.json")
     args = ap.parse_args()
     detector = load_detector(args.weights)
-    res: dict = {"weights": str(args.weights or default_weights_path().name), "weights_info": {
+    if args.verifier is not None:
+        from uav_replay.app.weights import load_verifier
+        from uav_replay.pipeline.verify import VerifiedDetector
+
+        detector = VerifiedDetector(detector, load_verifier(args.verifier, modality="visible"), min_p=args.min_p)
+    res: dict = {"weights": str(args.weights or default_weights_path().name),
+                 "verifier": None if args.verifier is None else {"file": str(args.verifier), "min_p": args.min_p},
+                 "weights_info": {
         k: detector.info.get(k) for k in ("steps_done", "inputs", "init", "train_s") if k in detector.info}}
     parts = set(args.parts.split(","))
     if "real" in parts:

@@ -96,7 +96,7 @@ def verifier_rate(verifier) -> float:
 SIM_FAMILIES = {"default": None, "warm_fixtures": "recordings/warm_fixtures.toml"}
 
 
-def sim_families(out_dir: Path, *, seeds: tuple[int, ...], duration_s: float) -> dict:
+def sim_families(out_dir: Path, *, seeds: tuple[int, ...], duration_s: float, verifier: str | None = None) -> dict:
     """Simulated recordings per family and seed, through ``run``'s thermal path with each method.
 
     A frame is correct when the confirmed track's box has IoU >= 0.5 with the thermal truth box
@@ -116,8 +116,9 @@ def sim_families(out_dir: Path, *, seeds: tuple[int, ...], duration_s: float) ->
             if not path.exists():
                 simulate_to_file(path, load_scenario("default", root / cfg if cfg else None), seed=seed,
                                  duration_s=duration_s)
-            for name, method in (("yen_paper", "yen"), ("local", "local")):
-                runner = Runner(open_source(path), params=RunParams(cameras=("thermal",),
+            for name, method, ver in (("yen_paper", "yen", None), ("local", "local", None),
+                                      ("yen_verified", "yen", verifier or "shipped")):
+                runner = Runner(open_source(path), params=RunParams(cameras=("thermal",), thermal_verifier=ver,
                                                                     thermal=ThermalParams(method=method)))
                 n = ok = 0
                 for fr in runner.frames_iter():
@@ -125,6 +126,7 @@ def sim_families(out_dir: Path, *, seeds: tuple[int, ...], duration_s: float) ->
                         continue
                     n += 1
                     box = fr.track.box_xyxy_px if fr.track is not None else None
+                    box = None if fr.verified is False else box
                     ok += box is not None and float(box_iou_xyxy(box, fr.truth_xyxy_px)[0, 0]) >= 0.5
                 res.setdefault(fam, {}).setdefault(name, {})[str(seed)] = {
                     "truth_frames": n, "correct": ok, "correct_rate": round(ok / n, 4) if n else None}
@@ -162,7 +164,8 @@ def main() -> None:
     if args.sim is not None:
         args.sim.mkdir(parents=True, exist_ok=True)
         res["sim_families"] = sim_families(args.sim, seeds=tuple(int(v) for v in args.sim_seeds.split(",")),
-                                           duration_s=args.sim_duration)
+                                           duration_s=args.sim_duration,
+                                           verifier=str(args.verifier) if args.verifier else None)
     res["goals"] = {"held_out_hit_rate": 0.85, "negative_boxed_rate_max": 0.05, "fps": 300}
     res["wall_s"] = round(time.perf_counter() - t0, 1)
     res.update({"loadavg": list(os.getloadavg()), "cpu_count": os.cpu_count(), "python": platform.python_version(),

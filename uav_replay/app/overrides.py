@@ -1,7 +1,7 @@
 """Keys that override :class:`~uav_replay.app.runner.RunParams`: what one ``batch --sweep`` set
 and one ``run --compare`` file may change, checked key by key.
 
-Flat keys (:data:`FLAT_KEYS`): ``lidar_length``, ``iso_threshold``, ``method``, ``weights``,
+Flat keys (:data:`FLAT_KEYS`): ``lidar_length``, ``iso_threshold``, ``method``, ``weights``, ``thermal_verifier``,
 ``every``, ``cameras``, ``start_s``, ``end_s``; tables (:data:`TABLE_KEYS`) override fields of a
 nested params dataclass, e.g. ``[thermal] min_contrast = 8``. Every value is converted to the
 type of the field it replaces; anything else is a one-line :class:`~uav_replay.errors.UsageError`.
@@ -45,6 +45,16 @@ def _set_weights(v: Any, p: RunParams, where: str) -> RunParams:
     return replace(p, weights=v)
 
 
+def _set_thermal_verifier(v: Any, p: RunParams, where: str) -> RunParams:
+    if v is False or v == "none":
+        return replace(p, thermal_verifier=None)
+    if v is True:
+        v = "shipped"
+    if not isinstance(v, str) or not v:
+        raise UsageError(f"{where}: thermal_verifier: expected true, false, 'shipped', 'none' or a file path, found {v!r}")
+    return replace(p, thermal_verifier=v)
+
+
 def _set_every(v: Any, p: RunParams, where: str) -> RunParams:
     if isinstance(v, bool) or not isinstance(v, int) or v < 1:
         raise UsageError(f"{where}: every: expected an integer >= 1, found {v!r}")
@@ -71,6 +81,7 @@ FLAT_KEYS: dict[str, Callable[[Any, RunParams, str], RunParams]] = {
     "iso_threshold": _set_iso_threshold,
     "method": _set_method,
     "weights": _set_weights,
+    "thermal_verifier": _set_thermal_verifier,
     "every": _set_every,
     "cameras": _set_cameras,
     "start_s": _window("start_s"),
@@ -78,7 +89,7 @@ FLAT_KEYS: dict[str, Callable[[Any, RunParams, str], RunParams]] = {
 }
 # Tables that override fields of a nested params dataclass, e.g. ``[set.thermal] min_contrast = 8``.
 TABLE_KEYS = ("thermal", "thermal_static", "thermal_background", "lidar", "modality", "localize", "fusion",
-              "tracker_rgb", "tracker_thermal", "drone")
+              "tracker_rgb", "tracker_thermal", "drone", "verify")
 
 
 def _convert_like(cur: Any, v: Any, where: str) -> Any:

@@ -46,6 +46,7 @@ from uav_replay.pipeline.thermal import (BackgroundParams, StaticHeatModel, Stat
                                          ThermalParams, detect_thermal, roi_around_box)
 from uav_replay.pipeline.thermal_track import FixtureCue, FixtureParams, track_exclusions
 from uav_replay.pipeline.track import BoxTracker, TrackerInput, TrackerParams
+from uav_replay.pipeline.verify import TrackVerifier, VerifierParams
 from uav_replay.replay.clock import ClockModel, TimeMode, estimate_clock
 from uav_replay.replay.prefetch import prefetch
 from uav_replay.replay.sync import iter_bundles
@@ -113,6 +114,10 @@ class RunParams:
     thermal_background: BackgroundParams | None = BackgroundParams()  # None: no background rejection
     # A still track on a blob without a hot core is a warm fixture (pipeline/thermal_track.py).
     thermal_fixtures: FixtureParams | None = FixtureParams()  # None: no warm-fixture cue
+    # The thermal crop verifier (pipeline/verify.py): "shipped", a weights file, or None for none.
+    # Off by default: it was trained on outdoor clips (birds, aircraft against sky), not on halls.
+    thermal_verifier: str | None = None
+    verify: VerifierParams = VerifierParams()
     tracker_rgb: TrackerParams = TrackerParams(birth_hits=1, max_misses=6)
     tracker_thermal: TrackerParams = TrackerParams(birth_hits=2, max_misses=5)
     lidar: LidarParams = LidarParams()
@@ -216,6 +221,12 @@ class Runner:
         self.static_heat: StaticHeatModel | None = None  # created at the first thermal frame
         self.thermal_background: ThermalBackground | None = None  # likewise
         self.fixture_cue = FixtureCue(params.thermal_fixtures) if params.thermal_fixtures is not None else None
+        self.verifiers: dict[str, TrackVerifier] = {}
+        if params.thermal_verifier is not None and "thermal" in params.cameras and not params.passthrough:
+            from uav_replay.app.weights import load_verifier
+
+            v = None if params.thermal_verifier == "shipped" else params.thermal_verifier
+            self.verifiers["thermal"] = TrackVerifier(load_verifier(v, modality="thermal"), params.verify)
         self.t0_ns: int | None = None
         self.sync_stats = None
         self.skipped: list[str] = []
@@ -478,10 +489,17 @@ class Runner:
             cue = self.fixture_cue if b.camera == "thermal" else None
             if cue is not None:  # a known warm fixture's detection is not for the tracker
                 scores = cue.gate_scores(boxes, scores)
+            verifier = self.verifiers.get(b.camera)
+            if verifier is not None:  # a detection that is not a drone's is not for the tracker either
+                scores, prob = verifier.gate_scores(img, boxes, scores)
             out.track = tracker.step(TrackerInput(dt_s, np.asarray(boxes, float).reshape(-1, 4),
                                                   np.asarray(scores, float).reshape(-1)))
             if cue is not None:
                 cue.update(out.track, out.thermal, boxes, dt_s=dt_s)
+            if verifier is not None:
+                out.verified = verifier.judge(out.track.track_id, out.track.chosen_index, prob)
+                if out.track.chosen_index >= 0:
+                    out.verifier_probability = float(prob[out.track.chosen_index])
             self._time(f"track_{b.camera}", t0, out)
             if b.camera == "thermal" and self.thermal_background is not None:
                 # After tracking: never learn the confirmed track (a hovering drone stays foreground).
@@ -492,10 +510,12 @@ class Runner:
                 dt_bg = time.perf_counter() - t0  # part of the detector's cost (same call count)
                 self.stage_s["detect_thermal"][1] += dt_bg
                 out.latency_ms["detect_thermal"] += 1000.0 * dt_bg
-            if out.track.chosen_index >= 0:
+            if out.verified is False:
+                pass  # the track is not (yet) a drone's: no detection, nothing localized
+            elif out.track.chosen_index >= 0:
                 out.detection_xyxy_px = np.asarray(boxes[out.track.chosen_index], float)
                 out.detection_score = float(scores[out.track.chosen_index])
-            elif len(boxes) and not tracker.has_track:
+            elif len(boxes) and not tracker.has_track and verifier is None:
                 out.detection_xyxy_px = np.asarray(boxes[0], float)
                 out.detection_score = float(scores[0])
             if truth_kind is not None and (out.truth_visible or out.detection_xyxy_px is not None):

@@ -102,3 +102,41 @@ def mine_clips(clips: Iterable[Clip], **kw) -> Iterator[ClipPatches]:
     """:func:`mine_clip` for each clip, in order."""
     for clip in clips:
         yield mine_clip(clip, **kw)
+
+
+def mine_recording(path, *, params: MineParams = MineParams(), geometry: PatchGeometry = PatchGeometry(),
+                   name: str | None = None) -> ClipPatches:
+    """Thermal patches of a recording with truth (a simulated one: its truth boxes, or VICON
+    projected through the recorded calibration), through ``run``'s own thermal path: the
+    detections and the track's box of every frame, labelled by IoU with the truth box; the truth
+    box itself every ``label_every``-th frame. A frame without a truth box adds nothing (what
+    it holds is unknown: the drone may be there, unlabelled).
+
+    :raises UavReplayError: the recording cannot be read (as ``run``).
+    """
+    from pathlib import Path
+
+    from uav_replay.app.runner import Runner, RunParams
+    from uav_replay.replay.source import open_source
+
+    runner = Runner(open_source(path), params=RunParams(cameras=("thermal",)))
+    patches, labels = [], []
+    for fr in runner.frames_iter():
+        if fr.camera != "thermal" or fr.thermal is None or fr.truth_xyxy_px is None:
+            continue
+        gray = luma(runner._decode(fr.bundle))
+        truth = np.asarray(fr.truth_xyxy_px, np.float64).reshape(-1, 4)
+        found = [fr.thermal.boxes_xyxy_px.reshape(-1, 4)]
+        if fr.track is not None and fr.track.box_xyxy_px is not None:
+            found.append(np.asarray(fr.track.box_xyxy_px, np.float64).reshape(1, 4))
+        if fr.index % params.label_every == 0:
+            found.append(truth)
+        boxes = np.concatenate(found)
+        lab = _label(boxes, truth, params)
+        keep = lab >= 0
+        if keep.any():
+            patches.append(extract_patches(gray, boxes[keep], geometry=geometry))
+            labels.append(lab[keep].astype(np.uint8))
+    return ClipPatches(name or Path(path).stem, False,
+                       np.concatenate(patches) if patches else np.zeros((0, PATCH_PX, PATCH_PX), np.uint8),
+                       np.concatenate(labels) if labels else np.zeros(0, np.uint8))

@@ -32,6 +32,9 @@ def add_pipeline_arguments(p) -> None:
                    help="object length L from N_p beams: geometric 2D tan((N_p-1) inc/2) or the paper's 2D tan(N_p/4)")
     p.add_argument("--iso-threshold", type=float, default=6400.0, help="ISO at or above which thermal is used")
     p.add_argument("--weights", help="RGB detector weights (default: shipped)")
+    p.add_argument("--thermal-verifier", nargs="?", const="shipped", default=None, metavar="W.pt",
+                   help="gate the thermal track with the crop verifier (no value: the shipped one, trained on "
+                        "outdoor clips: birds, aircraft; default: off)")
 
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
@@ -107,7 +110,8 @@ def params_from_args(args: argparse.Namespace):
     base = RunParams()
     band = min(base.modality.band_iso, args.iso_threshold / 2)
     return replace(base, start_s=args.start, end_s=args.end, cameras=cameras, every=args.every, method=args.method,
-                   weights=args.weights, passthrough=args.passthrough, workers=getattr(args, "workers", 1),
+                   weights=args.weights, thermal_verifier=getattr(args, "thermal_verifier", None),
+                   passthrough=args.passthrough, workers=getattr(args, "workers", 1),
                    rgb_detect_every=getattr(args, "rgb_detect_every", 1),
                    lidar=replace(LidarParams(), length_formula=args.lidar_length),
                    modality=replace(ModalityParams(), iso_threshold=args.iso_threshold, band_iso=band))

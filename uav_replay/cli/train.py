@@ -114,8 +114,10 @@ def run(args: argparse.Namespace) -> int:
         from uav_replay.app.labels import is_clip_folder
 
         for p in args.inputs:
-            if not is_clip_folder(Path(p)):
-                raise UsageError(f"expected a Svanström-layout clip folder for --verifier, found {p}")
+            rec = Path(p).suffix == ".mcap" and Path(p).is_file()
+            if not is_clip_folder(Path(p)) and not (rec and args.modality == "thermal"):
+                raise UsageError(f"expected a Svanström-layout clip folder (or, for thermal, a .mcap recording with "
+                                 f"truth) for --verifier, found {p}")
     init = None
     if args.init is not None:
         from uav_replay.app.weights import load_detector
@@ -281,13 +283,14 @@ def _train_verifier(args: argparse.Namespace, out: Path, lock: PartialLock, *, s
     from tqdm import tqdm
 
     from uav_replay.app.clips import Split, list_clips
-    from uav_replay.app.verify_data import MineParams, mine_clip
+    from uav_replay.app.verify_data import MineParams, mine_clip, mine_recording
     from uav_replay.pipeline.verify import PatchGeometry, make_verifier_payload
     from uav_replay.pipeline.verify_train import VerifierTrainParams, train_verifier
 
     t_start = time.monotonic()
-    clips = [c for p in args.inputs for c in list_clips(p, args.modality, split=Split.TRAIN)]
-    if not clips:
+    recordings = [Path(p) for p in args.inputs if Path(p).suffix == ".mcap"]
+    clips = [c for p in args.inputs if Path(p).suffix != ".mcap" for c in list_clips(p, args.modality, split=Split.TRAIN)]
+    if not clips and not recordings:
         raise UsageError(f"expected {args.modality} training clips in {', '.join(map(str, args.inputs))}, found none")
     detector = None
     if args.modality == "visible":
@@ -302,8 +305,17 @@ def _train_verifier(args: argparse.Namespace, out: Path, lock: PartialLock, *, s
         labels.append(cp.labels)
         per_clip[clip.name] = {"drone": int(cp.labels.sum()), "other": int(len(cp.labels) - cp.labels.sum())}
         _gone(lock)
+    for rec in recordings:
+        print(f"mining {rec.name} through run's thermal path ...", flush=True)
+        cp = mine_recording(rec, params=mine, geometry=geometry)
+        if not len(cp.labels):
+            raise UsageError(f"expected thermal frames with a truth box in {rec}, found none")
+        patches.append(cp.patches)
+        labels.append(cp.labels)
+        per_clip[rec.name] = {"drone": int(cp.labels.sum()), "other": int(len(cp.labels) - cp.labels.sum())}
+        _gone(lock)
     x, y = np.concatenate(patches), np.concatenate(labels)
-    print(f"{len(clips)} training clips: {len(y)} patches, {int(y.sum())} drone, {int(len(y) - y.sum())} other")
+    print(f"{len(clips)} training clips, {len(recordings)} recordings: {len(y)} patches, {int(y.sum())} drone, {int(len(y) - y.sum())} other")
     params = VerifierTrainParams(steps=steps, batch=args.batch, lr=lr, seed=args.seed)
     bar = tqdm(total=params.steps, desc="train verifier", unit="step", dynamic_ncols=True)
     t_train = time.monotonic()

@@ -91,3 +91,7 @@ class FrameResult:
     # why this frame's box was not localized: "edge" (cut by the frame) or "shape ratio 0.42"
     # (not the drone's proportions, LocalizeParams.max_shape_ratio); None: localized, or no box
     not_localized: str | None = None
+    # with a crop verifier (pipeline/verify.py): whether the track is verified as a drone (None:
+    # no verifier), and the verifier's probability for this frame's chosen detection
+    verified: bool | None = None
+    verifier_probability: float | None = None

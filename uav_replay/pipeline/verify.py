@@ -227,3 +227,29 @@ class TrackVerifier:
         if chosen_index >= 0:
             return self.evidence.observe(track_id, float(probabilities[chosen_index]))
         return self.evidence.verified(track_id)
+
+
+class VerifiedDetector:
+    """An RGB detector whose accepted boxes must also pass the verifier, frame by frame (a
+    box under ``min_p`` is dropped from ``boxes_xyxy_px``; the candidates stay as they were).
+    Same ``detect`` as :class:`~uav_replay.pipeline.rgb.RgbDetector`, so evaluation code takes either."""
+
+    def __init__(self, detector: Any, verifier: CropVerifier, *, min_p: float = 0.5) -> None:
+        if verifier.modality != "visible":
+            raise PipelineError(f"expected a visible verifier for the RGB detector, found one for {verifier.modality}")
+        self.detector = detector
+        self.verifier = verifier
+        self.min_p = float(min_p)
+
+    @property
+    def info(self) -> dict[str, Any]:
+        return self.detector.info
+
+    def detect(self, image_bgr: np.ndarray, *, roi_xyxy: np.ndarray | None = None) -> Any:
+        from dataclasses import replace
+
+        r = self.detector.detect(image_bgr, roi_xyxy=roi_xyxy)
+        if not len(r.scores):
+            return r
+        keep = self.verifier.probabilities(luma(image_bgr), r.boxes_xyxy_px) >= self.min_p
+        return replace(r, boxes_xyxy_px=r.boxes_xyxy_px[keep], scores=r.scores[keep])

@@ -1,0 +1,97 @@
+"""The thermal crop verifier in ``run``'s thermal path and in ``train --verifier``: real recordings,
+real weights files, the real CLI."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tests.helpers import SHARED_DATA
+from uav_replay.app.overrides import apply_overrides
+from uav_replay.app.runner import Runner, RunParams
+from uav_replay.app.weights import default_verifier_path, load_verifier
+from uav_replay.cli.main import main
+from uav_replay.errors import PipelineError, UsageError
+from uav_replay.pipeline.verify import PatchGeometry, build_net, make_verifier_payload
+from uav_replay.replay.source import open_source
+
+
+def _constant_verifier(path: Path, logit: float) -> Path:
+    """A verifier file whose network answers ``sigmoid(logit)`` for any patch."""
+    net = build_net(4)
+    with torch.no_grad():
+        for m in net.modules():
+            if isinstance(m, torch.nn.Linear):
+                m.weight.zero_()
+                m.bias.fill_(logit)
+    torch.save(make_verifier_payload("thermal", 4, PatchGeometry(), net.state_dict(), {"test": True}), path)
+    return path
+
+
+def _thermal_boxes(rec: Path, **kw) -> list:
+    with open_source(rec) as src:
+        runner = Runner(src, params=RunParams(cameras=("thermal",), **kw))
+        return [(fr.detection_xyxy_px, fr.verified, fr.verifier_probability)
+                for fr in runner.frames_iter() if fr.camera == "thermal"]
+
+
+def test_a_rejecting_verifier_leaves_no_thermal_detection_and_an_accepting_one_keeps_them(sim_recording, tmp_path):
+    plain = _thermal_boxes(sim_recording)
+    n_plain = sum(d is not None for d, _, _ in plain)
+    assert n_plain > 30 and all(v is None for _, v, _ in plain)
+    no = _thermal_boxes(sim_recording, thermal_verifier=str(_constant_verifier(tmp_path / "no.pt", -5.0)))
+    assert all(d is None for d, _, _ in no) and not any(v for _, v, _ in no)
+    yes = _thermal_boxes(sim_recording, thermal_verifier=str(_constant_verifier(tmp_path / "yes.pt", 5.0)))
+    n_yes = sum(d is not None for d, _, _ in yes)
+    # verified after min_obs (3) observations: at most the first few frames of the track are lost
+    assert n_plain - 4 <= n_yes <= n_plain
+    assert all(p is None or p > 0.99 for _, _, p in yes)
+
+
+def test_shipped_verifier_loads_and_foreign_weights_are_one_line_errors(tmp_path):
+    assert default_verifier_path("thermal").is_file()
+    v = load_verifier(None, modality="thermal")
+    assert v.modality == "thermal" and v.info["n_patches"] > 10_000
+    with pytest.raises(PipelineError, match="expected uav-replay-verifier weights"):
+        load_verifier(default_verifier_path("thermal").with_name("rgb_detector.pt"))
+    with pytest.raises(PipelineError, match="expected a visible verifier, found one for thermal"):
+        load_verifier(default_verifier_path("thermal"), modality="visible")
+    with pytest.raises(PipelineError, match="found no file"):
+        load_verifier(tmp_path / "none.pt")
+    assert apply_overrides(RunParams(), {"thermal_verifier": True}).thermal_verifier == "shipped"
+    assert apply_overrides(RunParams(), {"thermal_verifier": "none"}).thermal_verifier is None
+    with pytest.raises(UsageError, match="thermal_verifier: expected"):
+        apply_overrides(RunParams(), {"thermal_verifier": 3})
+
+
+def test_run_with_rgb_weights_as_verifier_exits_6(sim_recording, tmp_path, capsys):
+    bad = default_verifier_path("thermal").with_name("rgb_detector.pt")
+    rc = main(["run", str(sim_recording), "-o", str(tmp_path / "o.rrd"), "--cameras", "thermal",
+               "--thermal-verifier", str(bad)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 6 and len(err) == 1 and "expected uav-replay-verifier weights" in err[0]
+
+
+CLIPS = SHARED_DATA / "svanstrom-train"
+
+
+def test_train_verifier_from_a_clip_folder(tmp_path):
+    """Two training clips (one drone, one bird) in a Svanström-layout folder of links: mined, trained, loadable."""
+    if not (CLIPS / "Video_IR").is_dir():
+        pytest.skip(f"real thermal clips not found at {CLIPS}")
+    root = tmp_path / "clips"
+    for sub, names in (("Video_IR", ("IR_DRONE_014.mp4", "IR_BIRD_003.mp4")),
+                       ("labels/IR", ("IR_DRONE_014_LABELS.csv", "IR_BIRD_003_LABELS.csv"))):
+        (root / sub).mkdir(parents=True)
+        for n in names:
+            (root / sub / n).symlink_to(CLIPS / sub / n)
+    out = tmp_path / "v.pt"
+    rc = main(["train", "--verifier", "--modality", "thermal", str(root), "-o", str(out), "--steps", "40"])
+    assert rc == 0 and out.is_file()
+    v = load_verifier(out)
+    assert v.info["clips"]["IR_DRONE_014"]["drone"] > 200 and v.info["clips"]["IR_BIRD_003"]["other"] >= 80
+    assert v.info["clips"]["IR_BIRD_003"]["drone"] == 0
+    assert main(["train", "--verifier", "--init", str(root), "-o", str(tmp_path / "w.pt")]) == 2
