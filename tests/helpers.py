@@ -66,3 +66,19 @@ def copy_without(src: Path, dst: Path, *, drop_topics: Iterable[str] = (), renam
             w.add_metadata(md.name, md.metadata)
         w.finish()
     return dst
+
+
+def constant_verifier(logit: float, modality: str = "thermal", *, width: int = 4):
+    """A real :class:`CropVerifier` whose network answers ``sigmoid(logit)`` for any patch (its
+    last layer's weights zero, its bias ``logit``): for tests of what is done with the verdict."""
+    import torch
+
+    from uav_replay.pipeline.verify import CropVerifier, PatchGeometry, build_net
+
+    net = build_net(width)
+    with torch.no_grad():
+        for m in net.modules():
+            if isinstance(m, torch.nn.Linear):
+                m.weight.zero_()
+                m.bias.fill_(logit)
+    return CropVerifier(net, modality=modality, geometry=PatchGeometry(), info={"constant_logit": logit})

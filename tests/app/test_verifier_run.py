@@ -9,25 +9,20 @@ import numpy as np
 import pytest
 import torch
 
-from tests.helpers import SHARED_DATA
+from tests.helpers import SHARED_DATA, constant_verifier
 from uav_replay.app.overrides import apply_overrides
 from uav_replay.app.runner import Runner, RunParams
 from uav_replay.app.weights import default_verifier_path, load_verifier
 from uav_replay.cli.main import main
 from uav_replay.errors import PipelineError, UsageError
-from uav_replay.pipeline.verify import PatchGeometry, build_net, make_verifier_payload
+from uav_replay.pipeline.verify import make_verifier_payload
 from uav_replay.replay.source import open_source
 
 
 def _constant_verifier(path: Path, logit: float) -> Path:
     """A verifier file whose network answers ``sigmoid(logit)`` for any patch."""
-    net = build_net(4)
-    with torch.no_grad():
-        for m in net.modules():
-            if isinstance(m, torch.nn.Linear):
-                m.weight.zero_()
-                m.bias.fill_(logit)
-    torch.save(make_verifier_payload("thermal", 4, PatchGeometry(), net.state_dict(), {"test": True}), path)
+    v = constant_verifier(logit)
+    torch.save(make_verifier_payload("thermal", 4, v.geometry, v.net.state_dict(), v.info), path)
     return path
 
 
@@ -39,7 +34,7 @@ def _thermal_boxes(rec: Path, **kw) -> list:
 
 
 def test_a_rejecting_verifier_leaves_no_thermal_detection_and_an_accepting_one_keeps_them(sim_recording, tmp_path):
-    plain = _thermal_boxes(sim_recording)
+    plain = _thermal_boxes(sim_recording, thermal_verifier=None)
     n_plain = sum(d is not None for d, _, _ in plain)
     assert n_plain > 30 and all(v is None for _, v, _ in plain)
     no = _thermal_boxes(sim_recording, thermal_verifier=str(_constant_verifier(tmp_path / "no.pt", -5.0)))
@@ -49,6 +44,14 @@ def test_a_rejecting_verifier_leaves_no_thermal_detection_and_an_accepting_one_k
     # verified after min_obs (3) observations: at most the first few frames of the track are lost
     assert n_plain - 4 <= n_yes <= n_plain
     assert all(p is None or p > 0.99 for _, _, p in yes)
+
+
+def test_no_thermal_verifier_turns_it_off(sim_recording, tmp_path):
+    import json
+
+    out = tmp_path / "n.rrd"
+    assert main(["run", str(sim_recording), "-o", str(out), "--cameras", "thermal", "--no-thermal-verifier"]) == 0
+    assert json.loads((tmp_path / "n_report" / "report.json").read_text())["verifier"] == {}
 
 
 def test_shipped_verifier_loads_and_foreign_weights_are_one_line_errors(tmp_path):
@@ -95,3 +98,19 @@ def test_train_verifier_from_a_clip_folder(tmp_path):
     assert v.info["clips"]["IR_DRONE_014"]["drone"] > 200 and v.info["clips"]["IR_BIRD_003"]["other"] >= 80
     assert v.info["clips"]["IR_BIRD_003"]["drone"] == 0
     assert main(["train", "--verifier", "--init", str(root), "-o", str(tmp_path / "w.pt")]) == 2
+
+
+def test_run_with_the_shipped_verifier_writes_its_probabilities_and_the_report_says_so(sim_recording, tmp_path):
+    import json
+
+    from uav_replay.viz import paths, readback
+
+    out = tmp_path / "v.rrd"
+    assert main(["run", str(sim_recording), "-o", str(out), "--cameras", "thermal"]) == 0  # on by default
+    _, p = readback.column(out, paths.verifier_path("thermal"), "Scalars:scalars")
+    vals = np.array([v[0] if isinstance(v, list) else v for v in p], float)
+    assert len(vals) > 30 and ((vals >= 0) & (vals <= 1)).all()
+    rep = json.loads((tmp_path / "v_report" / "report.json").read_text())
+    ver = rep["verifier"]["thermal"]
+    assert ver["weights"] == "shipped" and "svanstrom-train" in ver["trained_on"]
+    assert 0 <= ver["frames_withheld"] <= rep["frames"]["thermal"]

@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-import torch
 
+from tests.helpers import constant_verifier
 from uav_replay.errors import PipelineError
 from uav_replay.pipeline.verify import (PATCH_PX, CropVerifier, PatchGeometry, TrackEvidence, TrackVerifier,
                                         VerifierParams, build_net, extract_patches, make_verifier_payload,
@@ -95,28 +95,11 @@ def test_foreign_payloads_give_one_line_errors():
 
 
 def test_track_verifier_gates_and_judges():
-    net = build_net(4)
-    with torch.no_grad():  # a network that answers p = sigmoid(-3) ~ 0.05 for everything
-        for m in net.modules():
-            if isinstance(m, torch.nn.Linear):
-                m.weight.zero_()
-                m.bias.fill_(-3.0)
-    tv = TrackVerifier(CropVerifier(net, modality="thermal", geometry=PatchGeometry(), info={}),
-                       VerifierParams(gate_p=0.1))
+    tv = TrackVerifier(constant_verifier(-3.0), VerifierParams(gate_p=0.1))  # p = sigmoid(-3) ~ 0.05 for all
     img = np.zeros((64, 64), np.uint8)
     scores, prob = tv.gate_scores(img, np.array([[10.0, 10, 20, 20], [30, 30, 40, 40]]), np.array([0.9, 0.8]))
     assert np.allclose(prob, 1 / (1 + np.exp(3)), atol=1e-4) and list(scores) == [-1.0, -1.0]
     assert not tv.judge(None, -1, prob) and not any(tv.judge(7, 0, prob) for _ in range(5))
-
-
-def _constant(logit: float, modality: str) -> CropVerifier:
-    net = build_net(4)
-    with torch.no_grad():
-        for m in net.modules():
-            if isinstance(m, torch.nn.Linear):
-                m.weight.zero_()
-                m.bias.fill_(logit)
-    return CropVerifier(net, modality=modality, geometry=PatchGeometry(), info={})
 
 
 def test_verified_detector_drops_the_boxes_the_verifier_rejects():
@@ -133,12 +116,12 @@ def test_verified_detector_drops_the_boxes_the_verifier_rejects():
     imgs = [f.image for f in iter_clip(clip, every=40, labelled_only=True)][:6]
     plain = [det.detect(im) for im in imgs]
     assert sum(len(r.scores) for r in plain) >= 3
-    yes = VerifiedDetector(det, _constant(5.0, "visible"))
-    no = VerifiedDetector(det, _constant(-5.0, "visible"), min_p=0.5)
+    yes = VerifiedDetector(det, constant_verifier(5.0, "visible"))
+    no = VerifiedDetector(det, constant_verifier(-5.0, "visible"), min_p=0.5)
     for im, r in zip(imgs, plain):
         ry, rn = yes.detect(im), no.detect(im)
         assert np.allclose(ry.boxes_xyxy_px, r.boxes_xyxy_px) and len(rn.scores) == 0
         assert np.allclose(rn.candidates_xyxy_px, r.candidates_xyxy_px)  # candidates are kept for review
     assert yes.info is det.info
     with pytest.raises(PipelineError, match="expected a visible verifier"):
-        VerifiedDetector(det, _constant(0.0, "thermal"))
+        VerifiedDetector(det, constant_verifier(0.0, "thermal"))

@@ -115,8 +115,10 @@ class RunParams:
     # A still track on a blob without a hot core is a warm fixture (pipeline/thermal_track.py).
     thermal_fixtures: FixtureParams | None = FixtureParams()  # None: no warm-fixture cue
     # The thermal crop verifier (pipeline/verify.py): "shipped", a weights file, or None for none.
-    # Off by default: it was trained on outdoor clips (birds, aircraft against sky), not on halls.
-    thermal_verifier: str | None = None
+    # The shipped one learnt real outdoor clips (drones against birds, aircraft) and two simulated
+    # hall flights: on held-out real clips it cuts the frames boxed on birds / aircraft from 72 % to
+    # 27 % and costs the simulated hall 0.3 points (README, "Thermal on real clips").
+    thermal_verifier: str | None = "shipped"
     verify: VerifierParams = VerifierParams()
     tracker_rgb: TrackerParams = TrackerParams(birth_hits=1, max_misses=6)
     tracker_thermal: TrackerParams = TrackerParams(birth_hits=2, max_misses=5)
@@ -222,6 +224,7 @@ class Runner:
         self.thermal_background: ThermalBackground | None = None  # likewise
         self.fixture_cue = FixtureCue(params.thermal_fixtures) if params.thermal_fixtures is not None else None
         self.verifiers: dict[str, TrackVerifier] = {}
+        self.unverified = {"rgb": 0, "thermal": 0}  # frames whose track the verifier withheld
         if params.thermal_verifier is not None and "thermal" in params.cameras and not params.passthrough:
             from uav_replay.app.weights import load_verifier
 
@@ -498,6 +501,7 @@ class Runner:
                 cue.update(out.track, out.thermal, boxes, dt_s=dt_s)
             if verifier is not None:
                 out.verified = verifier.judge(out.track.track_id, out.track.chosen_index, prob)
+                self.unverified[b.camera] += out.track.track_id is not None and not out.verified
                 if out.track.chosen_index >= 0:
                     out.verifier_probability = float(prob[out.track.chosen_index])
             self._time(f"track_{b.camera}", t0, out)
@@ -708,6 +712,8 @@ class Runner:
             "position_mae_mm": mae,
             "position_pct": pct,
             "method": self.params.method,
+            "verifier": {c: {"weights": self.params.thermal_verifier, "frames_withheld": self.unverified[c],
+                             "trained_on": v.verifier.info.get("inputs")} for c, v in self.verifiers.items()},
             "check": check or {"passed": None, "problems": []},
             "position_detail": extra,
             "paper_method": {s: {"position_mae_mm": _axes(d, "mae_mm"), "position_pct": _axes(d, "pct_extent")}

@@ -85,15 +85,25 @@ def mine_clip(clip: Clip, *, detector=None, params: MineParams = MineParams(),
             found = [r.candidates_xyxy_px[keep][:p.rgb_max_candidates].astype(np.float64)]
         if f.index % p.label_every == 0:
             found.append(f.drone_boxes_xyxy_px if not clip.negative else f.boxes_xyxy_px)
-        boxes = np.concatenate([b.reshape(-1, 4) for b in found])
-        lab = _label(boxes, f.drone_boxes_xyxy_px, p)
-        if clip.negative:
-            lab[:] = 0  # nothing in a bird / airplane / helicopter clip is a drone
-        keep = lab >= 0
-        if keep.any():
-            patches.append(extract_patches(gray, boxes[keep], geometry=geometry))
-            labels.append(lab[keep].astype(np.uint8))
-    return ClipPatches(clip.name, clip.negative,
+        _add(patches, labels, gray, found, f.drone_boxes_xyxy_px, p, geometry, negative=clip.negative)
+    return _collect(clip.name, clip.negative, patches, labels)
+
+
+def _add(patches: list, labels: list, gray: np.ndarray, found: list[np.ndarray], truth: np.ndarray,
+         p: MineParams, geometry: PatchGeometry, *, negative: bool = False) -> None:
+    """Label one frame's boxes against ``truth`` and append their patches (not the in-between ones)."""
+    boxes = np.concatenate([np.asarray(b, np.float64).reshape(-1, 4) for b in found])
+    lab = _label(boxes, truth, p)
+    if negative:
+        lab[:] = 0  # nothing in a bird / airplane / helicopter clip is a drone
+    keep = lab >= 0
+    if keep.any():
+        patches.append(extract_patches(gray, boxes[keep], geometry=geometry))
+        labels.append(lab[keep].astype(np.uint8))
+
+
+def _collect(name: str, negative: bool, patches: list, labels: list) -> ClipPatches:
+    return ClipPatches(name, negative,
                        np.concatenate(patches) if patches else np.zeros((0, PATCH_PX, PATCH_PX), np.uint8),
                        np.concatenate(labels) if labels else np.zeros(0, np.uint8))
 
@@ -131,12 +141,5 @@ def mine_recording(path, *, params: MineParams = MineParams(), geometry: PatchGe
             found.append(np.asarray(fr.track.box_xyxy_px, np.float64).reshape(1, 4))
         if fr.index % params.label_every == 0:
             found.append(truth)
-        boxes = np.concatenate(found)
-        lab = _label(boxes, truth, params)
-        keep = lab >= 0
-        if keep.any():
-            patches.append(extract_patches(gray, boxes[keep], geometry=geometry))
-            labels.append(lab[keep].astype(np.uint8))
-    return ClipPatches(name or Path(path).stem, False,
-                       np.concatenate(patches) if patches else np.zeros((0, PATCH_PX, PATCH_PX), np.uint8),
-                       np.concatenate(labels) if labels else np.zeros(0, np.uint8))
+        _add(patches, labels, gray, found, truth, params, geometry)
+    return _collect(name or Path(path).stem, False, patches, labels)

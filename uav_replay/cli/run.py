@@ -32,9 +32,12 @@ def add_pipeline_arguments(p) -> None:
                    help="object length L from N_p beams: geometric 2D tan((N_p-1) inc/2) or the paper's 2D tan(N_p/4)")
     p.add_argument("--iso-threshold", type=float, default=6400.0, help="ISO at or above which thermal is used")
     p.add_argument("--weights", help="RGB detector weights (default: shipped)")
-    p.add_argument("--thermal-verifier", nargs="?", const="shipped", default=None, metavar="W.pt",
-                   help="gate the thermal track with the crop verifier (no value: the shipped one, trained on "
-                        "outdoor clips: birds, aircraft; default: off)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--thermal-verifier", default="shipped", metavar="W.pt",
+                   help="crop verifier that gates the thermal track, drone or not (default: the shipped one, "
+                        "made by `train --verifier`)")
+    g.add_argument("--no-thermal-verifier", dest="thermal_verifier", action="store_const", const=None,
+                   help="no verifier: every track the detector holds is reported")
 
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
@@ -110,7 +113,7 @@ def params_from_args(args: argparse.Namespace):
     base = RunParams()
     band = min(base.modality.band_iso, args.iso_threshold / 2)
     return replace(base, start_s=args.start, end_s=args.end, cameras=cameras, every=args.every, method=args.method,
-                   weights=args.weights, thermal_verifier=getattr(args, "thermal_verifier", None),
+                   weights=args.weights, thermal_verifier=getattr(args, "thermal_verifier", "shipped"),
                    passthrough=args.passthrough, workers=getattr(args, "workers", 1),
                    rgb_detect_every=getattr(args, "rgb_detect_every", 1),
                    lidar=replace(LidarParams(), length_formula=args.lidar_length),

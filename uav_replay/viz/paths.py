@@ -84,6 +84,14 @@ def latency_path(stage: str, variant: str | None = None) -> str:
     return f"{METRICS_LATENCY}/{_v(variant)}{stage}"
 
 
+# The crop verifier's probability that the track's chosen detection is a drone (runs with a verifier).
+METRICS_VERIFIER = "metrics/verifier"
+
+
+def verifier_path(camera: str, variant: str | None = None) -> str:
+    return f"{METRICS_VERIFIER}/{_v(variant)}{camera}"
+
+
 # An A/B review's disagreements: one TextLog line per frame that differs, and a scalar lane
 # (1 at each such frame, per kind) to step from one to the next on the time panel.
 COMPARE_LOG = "compare/disagreements"

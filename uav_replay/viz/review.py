@@ -161,6 +161,8 @@ class ReviewLogger:
             self._scalar(paths.modality_path(self.variant), 0.0 if fr.modality.modality == "rgb" else 1.0)
         for stage, ms in fr.latency_ms.items():
             self._scalar(paths.latency_path(stage, self.variant), ms)
+        if fr.verifier_probability is not None:
+            self._scalar(paths.verifier_path(fr.camera, self.variant), fr.verifier_probability)
 
     def log_frame(self, fr: FrameResult) -> None:
         """Everything of one frame, at its common-clock time and camera frame index."""
