@@ -114,3 +114,16 @@ def test_run_with_the_shipped_verifier_writes_its_probabilities_and_the_report_s
     ver = rep["verifier"]["thermal"]
     assert ver["weights"] == "shipped" and "svanstrom-train" in ver["trained_on"]
     assert 0 <= ver["frames_withheld"] <= rep["frames"]["thermal"]
+
+
+def test_rgb_verifier_gates_the_rgb_boxes(sim_recording, tmp_path):
+    v = constant_verifier(-5.0, "visible")
+    path = tmp_path / "vis_no.pt"
+    torch.save(make_verifier_payload("visible", 4, v.geometry, v.net.state_dict(), v.info), path)
+    with open_source(sim_recording) as src:
+        frames = [fr for fr in Runner(src, params=RunParams(cameras=("rgb",), end_s=1.0, rgb_verifier=str(path)))
+                  .frames_iter() if fr.camera == "rgb"]
+    assert len(frames) > 30 and all(fr.detection_xyxy_px is None for fr in frames)
+    assert any(len(fr.candidate_scores) for fr in frames)  # the detector still ran; its boxes were refused
+    assert apply_overrides(RunParams(), {"rgb_verifier": True}).rgb_verifier == "shipped"
+    assert load_verifier(None, modality="visible").modality == "visible"

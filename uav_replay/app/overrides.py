@@ -1,7 +1,7 @@
 """Keys that override :class:`~uav_replay.app.runner.RunParams`: what one ``batch --sweep`` set
 and one ``run --compare`` file may change, checked key by key.
 
-Flat keys (:data:`FLAT_KEYS`): ``lidar_length``, ``iso_threshold``, ``method``, ``weights``, ``thermal_verifier``,
+Flat keys (:data:`FLAT_KEYS`): ``lidar_length``, ``iso_threshold``, ``method``, ``weights``, ``thermal_verifier``, ``rgb_verifier``,
 ``every``, ``cameras``, ``start_s``, ``end_s``; tables (:data:`TABLE_KEYS`) override fields of a
 nested params dataclass, e.g. ``[thermal] min_contrast = 8``. Every value is converted to the
 type of the field it replaces; anything else is a one-line :class:`~uav_replay.errors.UsageError`.
@@ -45,14 +45,16 @@ def _set_weights(v: Any, p: RunParams, where: str) -> RunParams:
     return replace(p, weights=v)
 
 
-def _set_thermal_verifier(v: Any, p: RunParams, where: str) -> RunParams:
-    if v is False or v == "none":
-        return replace(p, thermal_verifier=None)
-    if v is True:
-        v = "shipped"
-    if not isinstance(v, str) or not v:
-        raise UsageError(f"{where}: thermal_verifier: expected true, false, 'shipped', 'none' or a file path, found {v!r}")
-    return replace(p, thermal_verifier=v)
+def _verifier(key: str) -> Callable[[Any, RunParams, str], RunParams]:
+    def conv(v: Any, p: RunParams, where: str) -> RunParams:
+        if v is False or v == "none":
+            return replace(p, **{key: None})
+        if v is True:
+            v = "shipped"
+        if not isinstance(v, str) or not v:
+            raise UsageError(f"{where}: {key}: expected true, false, 'shipped', 'none' or a file path, found {v!r}")
+        return replace(p, **{key: v})
+    return conv
 
 
 def _set_every(v: Any, p: RunParams, where: str) -> RunParams:
@@ -81,7 +83,8 @@ FLAT_KEYS: dict[str, Callable[[Any, RunParams, str], RunParams]] = {
     "iso_threshold": _set_iso_threshold,
     "method": _set_method,
     "weights": _set_weights,
-    "thermal_verifier": _set_thermal_verifier,
+    "thermal_verifier": _verifier("thermal_verifier"),
+    "rgb_verifier": _verifier("rgb_verifier"),
     "every": _set_every,
     "cameras": _set_cameras,
     "start_s": _window("start_s"),

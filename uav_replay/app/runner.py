@@ -119,6 +119,9 @@ class RunParams:
     # hall flights: on held-out real clips it cuts the frames boxed on birds / aircraft from 72 % to
     # 27 % and costs the simulated hall 0.3 points (README, "Thermal on real clips").
     thermal_verifier: str | None = "shipped"
+    # The RGB (visible) crop verifier: each accepted box must also score p >= 0.5 in its frame.
+    # Off by default: the shipped one learnt the real outdoor clips only, never a hall.
+    rgb_verifier: str | None = None
     verify: VerifierParams = VerifierParams()
     tracker_rgb: TrackerParams = TrackerParams(birth_hits=1, max_misses=6)
     tracker_thermal: TrackerParams = TrackerParams(birth_hits=2, max_misses=5)
@@ -166,7 +169,7 @@ class Runner:
             (``app.compare.SharedDecodes``: an A/B review); None decodes here."""
         self.source = source
         self.params = params
-        self._detector = detector
+        self._detector = self._verified(detector) if detector is not None else None
         self.clock = clock
         self.decodes = decodes
         roles = {c.topic for c in source.channels}
@@ -242,6 +245,16 @@ class Runner:
         s[0] += 1
         s[1] += dt
 
+    def _verified(self, detector):
+        """``detector``, wrapped in the RGB crop verifier when the params ask for one."""
+        if self.params.rgb_verifier is None:
+            return detector
+        from uav_replay.app.weights import load_verifier
+        from uav_replay.pipeline.verify import VerifiedDetector
+
+        v = None if self.params.rgb_verifier == "shipped" else self.params.rgb_verifier
+        return VerifiedDetector(detector, load_verifier(v, modality="visible"))
+
     def detector(self):
         if self._detector is None:
             from uav_replay.pipeline.rgb import RgbParams
@@ -250,7 +263,7 @@ class Runner:
             # One torch thread: the other core decodes ahead (prefetch) and runs the rest of the
             # pipeline; two intra-op threads on two busy cores measured 4-7x slower per call.
             params = self.params.rgb_params or RgbParams(num_threads=1)
-            self._detector = load_detector(self.params.weights, params=params)
+            self._detector = self._verified(load_detector(self.params.weights, params=params))
         return self._detector
 
     def _calibration(self, b: Bundle) -> CameraCalibration | None:

@@ -38,6 +38,9 @@ def add_pipeline_arguments(p) -> None:
                         "made by `train --verifier`)")
     g.add_argument("--no-thermal-verifier", dest="thermal_verifier", action="store_const", const=None,
                    help="no verifier: every track the detector holds is reported")
+    p.add_argument("--rgb-verifier", nargs="?", const="shipped", default=None, metavar="W.pt",
+                   help="also gate each RGB box with a visible crop verifier (no value: the shipped one, trained on "
+                        "real outdoor clips only; default: off)")
 
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
@@ -114,6 +117,7 @@ def params_from_args(args: argparse.Namespace):
     band = min(base.modality.band_iso, args.iso_threshold / 2)
     return replace(base, start_s=args.start, end_s=args.end, cameras=cameras, every=args.every, method=args.method,
                    weights=args.weights, thermal_verifier=getattr(args, "thermal_verifier", "shipped"),
+                   rgb_verifier=getattr(args, "rgb_verifier", None),
                    passthrough=args.passthrough, workers=getattr(args, "workers", 1),
                    rgb_detect_every=getattr(args, "rgb_detect_every", 1),
                    lidar=replace(LidarParams(), length_formula=args.lidar_length),

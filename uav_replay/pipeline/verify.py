@@ -245,6 +245,11 @@ class VerifiedDetector:
     def info(self) -> dict[str, Any]:
         return self.detector.info
 
+    @property
+    def params(self) -> Any:
+        """The wrapped detector's :class:`~uav_replay.pipeline.rgb.RgbParams`."""
+        return self.detector.params
+
     def detect(self, image_bgr: np.ndarray, *, roi_xyxy: np.ndarray | None = None) -> Any:
         from dataclasses import replace
 
