@@ -106,9 +106,14 @@ def main() -> None:
     ap.add_argument("--verifier", type=Path, default=None, metavar="PT",
                     help="also gate each accepted box with this visible crop verifier (p >= --min-p)")
     ap.add_argument("--min-p", type=float, default=0.5, help="the verifier's probability a box needs (default 0.5)")
+    ap.add_argument("--score-threshold", type=float, default=None,
+                    help="the detector's own acceptance score (default RgbParams': 0.8)")
     ap.add_argument("--out", default="rgb_heldout.json")
     args = ap.parse_args()
-    detector = load_detector(args.weights)
+    from uav_replay.pipeline.rgb import RgbParams
+
+    rgb_params = RgbParams() if args.score_threshold is None else RgbParams(score_threshold=args.score_threshold)
+    detector = load_detector(args.weights, params=rgb_params)
     if args.verifier is not None:
         from uav_replay.app.weights import load_verifier
         from uav_replay.pipeline.verify import VerifiedDetector
@@ -116,6 +121,7 @@ def main() -> None:
         detector = VerifiedDetector(detector, load_verifier(args.verifier, modality="visible"), min_p=args.min_p)
     res: dict = {"weights": str(args.weights or default_weights_path().name),
                  "verifier": None if args.verifier is None else {"file": str(args.verifier), "min_p": args.min_p},
+                 "score_threshold": rgb_params.score_threshold,
                  "weights_info": {
         k: detector.info.get(k) for k in ("steps_done", "inputs", "init", "train_s") if k in detector.info}}
     parts = set(args.parts.split(","))
