@@ -29,6 +29,10 @@ def test_frame_thermal_artifacts_match_run(sim_recording, tmp_path) -> None:
     if fr.position_m is not None:
         np.testing.assert_allclose(d["localization"]["geometric"]["position_world_m"], fr.position_m)
     assert d["localization"]["not_localized"] == fr.not_localized
+    # the thermal crop verifier is on by default: frame says what run decided
+    assert d["verifier"]["verified"] == fr.verified and fr.verified is not None
+    if fr.verifier_probability is not None:
+        assert abs(d["verifier"]["probability"] - fr.verifier_probability) < 1e-9
     # The single-frame rrd holds that frame's image at the same time as run logs it.
     times, _ = readback.column(out / "frame.rrd", paths.image_path("thermal"), "Image:buffer")
     assert times == [fr.t_ns]

@@ -97,6 +97,9 @@ def frame_json(fr: FrameResult, runner: Runner) -> dict[str, Any]:
                       "accepted_xyxy_px": None, "chosen_xyxy_px": _arr(fr.detection_xyxy_px),
                       "chosen_score": fr.detection_score},
         "truth": {"box_xyxy_px": _arr(fr.truth_xyxy_px), "visible": fr.truth_visible, "position_world_m": _arr(fr.truth_m)},
+        # the crop verifier's verdict on the track (None: no verifier for this camera) and its
+        # probability for this frame's chosen detection
+        "verifier": {"verified": fr.verified, "probability": fr.verifier_probability},
     }
     if fr.rgb is not None:
         d["detection"]["accepted_xyxy_px"] = _arr(fr.rgb.boxes_xyxy_px)

@@ -17,6 +17,7 @@ def review_blueprint() -> rrb.Blueprint:
         rrb.TimeSeriesView(name="Position error (m)", origin="metrics/error"),
         rrb.TimeSeriesView(name="ISO", origin=paths.METRIC_ISO),
         rrb.TimeSeriesView(name="Stage latency (ms)", origin="metrics/latency"),
+        rrb.TimeSeriesView(name="Verifier: p(drone) of the tracked detection", origin=paths.METRICS_VERIFIER),
         rrb.TextLogView(name="Check", origin=paths.LOG),
     )
     scene = rrb.Spatial3DView(
