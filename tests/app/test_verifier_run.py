@@ -127,3 +127,15 @@ def test_rgb_verifier_gates_the_rgb_boxes(sim_recording, tmp_path):
     assert any(len(fr.candidate_scores) for fr in frames)  # the detector still ran; its boxes were refused
     assert apply_overrides(RunParams(), {"rgb_verifier": True}).rgb_verifier == "shipped"
     assert load_verifier(None, modality="visible").modality == "visible"
+
+
+def test_sweep_and_compare_files_name_verifiers_relative_to_themselves(tmp_path):
+    from uav_replay.app.overrides import resolve_files
+
+    (tmp_path / "w").mkdir()
+    _constant_verifier(tmp_path / "w" / "v.pt", 1.0)
+    out = resolve_files({"thermal_verifier": "w/v.pt", "rgb_verifier": "shipped", "iso_threshold": 3},
+                        tmp_path, "sweep s.toml")
+    assert out == {"thermal_verifier": str(tmp_path / "w" / "v.pt"), "rgb_verifier": "shipped", "iso_threshold": 3}
+    with pytest.raises(UsageError, match="^sweep s.toml: thermal_verifier: expected an existing file, found '.*none.pt'$"):
+        resolve_files({"thermal_verifier": "none.pt"}, tmp_path, "sweep s.toml")

@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from uav_replay.app.config import read_toml
-from uav_replay.app.overrides import NAME_RE, apply_overrides
+from uav_replay.app.overrides import NAME_RE, apply_overrides, resolve_files
 from uav_replay.app.runner import RunParams
 from uav_replay.errors import OutputBusyError, OutputWriteError, ReplayError, UsageError
 from uav_replay.outputs import atomic_save, atomic_write_bytes, write_error
@@ -94,11 +94,7 @@ def load_sweep(path: str | os.PathLike, *, base: RunParams = RunParams()) -> tup
             raise UsageError(f"{where}: expected a name of letters, digits and _ . + - (a folder name), found {name!r}")
         if any(o.name == name for o in out):
             raise UsageError(f"sweep {p}: set name {name!r} appears twice; names must be unique")
-        ov = {k: v for k, v in s.items() if k != "name"}
-        if isinstance(ov.get("weights"), str) and not Path(ov["weights"]).is_absolute():
-            ov["weights"] = str((p.parent / ov["weights"]).resolve())
-        if isinstance(ov.get("weights"), str) and not Path(ov["weights"]).is_file():
-            raise UsageError(f"{where}: weights: expected an existing file, found {ov['weights']!r}")
+        ov = resolve_files({k: v for k, v in s.items() if k != "name"}, p.parent, where)
         out.append(ParamSet(name, ov, apply_overrides(base, ov, where=where)))
     return tuple(out)
 

@@ -36,7 +36,7 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 from uav_replay.app.config import read_toml
-from uav_replay.app.overrides import FLAT_KEYS, NAME_RE, TABLE_KEYS, apply_overrides
+from uav_replay.app.overrides import FLAT_KEYS, NAME_RE, TABLE_KEYS, apply_overrides, resolve_files
 from uav_replay.app.runner import Runner, RunParams
 from uav_replay.errors import UsageError
 from uav_replay.pipeline.disagree import KINDS, Disagreement, DisagreeParams, disagreement
@@ -135,10 +135,7 @@ def load_compare(path: str | os.PathLike, *, base: RunParams) -> CompareSpec:
         if k not in FLAT_KEYS and k not in TABLE_KEYS:
             keys = ", ".join(sorted(FLAT_KEYS) + [f"[{t}]" for t in TABLE_KEYS] + ["[compare]"])
             raise UsageError(f"{where}: unknown key {k!r}; expected one of: name, {keys}")
-    if isinstance(data.get("weights"), str) and not Path(data["weights"]).is_absolute():
-        data["weights"] = str((p.parent / data["weights"]).resolve())
-    if isinstance(data.get("weights"), str) and not Path(data["weights"]).is_file():
-        raise UsageError(f"{where}: weights: expected an existing file, found {data['weights']!r}")
+    data = resolve_files(data, p.parent, where)
     params_b = apply_overrides(base, data, where=where)
     return _spec(base, params_b, name=name, thresholds=thresholds, source=str(p), where=where)
 

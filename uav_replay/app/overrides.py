@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import fields, is_dataclass, replace
+from pathlib import Path
 from typing import Any, Callable, Mapping
 
 from uav_replay.app.runner import RunParams
@@ -55,6 +56,27 @@ def _verifier(key: str) -> Callable[[Any, RunParams, str], RunParams]:
             raise UsageError(f"{where}: {key}: expected true, false, 'shipped', 'none' or a file path, found {v!r}")
         return replace(p, **{key: v})
     return conv
+
+
+FILE_KEYS = ("weights", "thermal_verifier", "rgb_verifier")  # values that name a file
+_NOT_FILES = ("shipped", "none")
+
+
+def resolve_files(overrides: dict[str, Any], base_dir: Path, where: str) -> dict[str, Any]:
+    """``overrides`` with its file keys (:data:`FILE_KEYS`) relative to ``base_dir`` made absolute.
+
+    :raises UsageError: a named file does not exist.
+    """
+    out = dict(overrides)
+    for key in FILE_KEYS:
+        v = out.get(key)
+        if not isinstance(v, str) or v in _NOT_FILES:
+            continue
+        path = Path(v) if Path(v).is_absolute() else (base_dir / v).resolve()
+        if not path.is_file():
+            raise UsageError(f"{where}: {key}: expected an existing file, found {str(path)!r}")
+        out[key] = str(path)
+    return out
 
 
 def _set_every(v: Any, p: RunParams, where: str) -> RunParams:
