@@ -114,13 +114,15 @@ def mine_clips(clips: Iterable[Clip], **kw) -> Iterator[ClipPatches]:
         yield mine_clip(clip, **kw)
 
 
-def mine_recording(path, *, params: MineParams = MineParams(), geometry: PatchGeometry = PatchGeometry(),
-                   name: str | None = None) -> ClipPatches:
-    """Thermal patches of a recording with truth (a simulated one: its truth boxes, or VICON
-    projected through the recorded calibration), through ``run``'s own thermal path: the
-    detections and the track's box of every frame, labelled by IoU with the truth box; the truth
-    box itself every ``label_every``-th frame. A frame without a truth box adds nothing (what
-    it holds is unknown: the drone may be there, unlabelled).
+def mine_recording(path, *, camera: str = "thermal", params: MineParams = MineParams(),
+                   geometry: PatchGeometry = PatchGeometry(), name: str | None = None) -> ClipPatches:
+    """Patches of one camera of a recording with truth (a simulated one: its truth boxes, or
+    VICON projected through the recorded calibration), through ``run``'s own path for that
+    camera: thermal, the detections and the track's box of every frame; RGB, the detector's
+    candidates at or above ``rgb_floor`` (top ``rgb_max_candidates``, on the frames it ran on) and
+    the track's box; each labelled by IoU with the truth box, and the truth box itself every
+    ``label_every``-th frame. A frame without a truth box adds nothing (what it holds is unknown:
+    the drone may be there, unlabelled).
 
     :raises UavReplayError: the recording cannot be read (as ``run``).
     """
@@ -129,14 +131,21 @@ def mine_recording(path, *, params: MineParams = MineParams(), geometry: PatchGe
     from uav_replay.app.runner import Runner, RunParams
     from uav_replay.replay.source import open_source
 
-    runner = Runner(open_source(path), params=RunParams(cameras=("thermal",)))
+    if camera not in ("thermal", "rgb"):
+        raise ValueError(f"expected camera thermal or rgb, found {camera!r}")
+    runner = Runner(open_source(path), params=RunParams(cameras=(camera,), rgb_verifier=None, thermal_verifier=None))
     patches, labels = [], []
     for fr in runner.frames_iter():
-        if fr.camera != "thermal" or fr.thermal is None or fr.truth_xyxy_px is None:
+        ran = fr.thermal if camera == "thermal" else fr.rgb
+        if fr.camera != camera or ran is None or fr.truth_xyxy_px is None:
             continue
         gray = luma(runner._decode(fr.bundle))
         truth = np.asarray(fr.truth_xyxy_px, np.float64).reshape(-1, 4)
-        found = [fr.thermal.boxes_xyxy_px.reshape(-1, 4)]
+        if camera == "thermal":
+            found = [ran.boxes_xyxy_px.reshape(-1, 4)]
+        else:
+            keep = np.asarray(ran.candidate_scores) >= params.rgb_floor
+            found = [np.asarray(ran.candidates_xyxy_px, np.float64)[keep][:params.rgb_max_candidates]]
         if fr.track is not None and fr.track.box_xyxy_px is not None:
             found.append(np.asarray(fr.track.box_xyxy_px, np.float64).reshape(1, 4))
         if fr.index % params.label_every == 0:

@@ -115,9 +115,9 @@ def run(args: argparse.Namespace) -> int:
 
         for p in args.inputs:
             rec = Path(p).suffix == ".mcap" and Path(p).is_file()
-            if not is_clip_folder(Path(p)) and not (rec and args.modality == "thermal"):
-                raise UsageError(f"expected a Svanström-layout clip folder (or, for thermal, a .mcap recording with "
-                                 f"truth) for --verifier, found {p}")
+            if not is_clip_folder(Path(p)) and not rec:
+                raise UsageError(f"expected a Svanström-layout clip folder or a .mcap recording with truth for "
+                                 f"--verifier, found {p}")
     init = None
     if args.init is not None:
         from uav_replay.app.weights import load_detector
@@ -306,10 +306,11 @@ def _train_verifier(args: argparse.Namespace, out: Path, lock: PartialLock, *, s
         per_clip[clip.name] = {"drone": int(cp.labels.sum()), "other": int(len(cp.labels) - cp.labels.sum())}
         _gone(lock)
     for rec in recordings:
-        print(f"mining {rec.name} through run's thermal path ...", flush=True)
-        cp = mine_recording(rec, params=mine, geometry=geometry)
+        camera = "thermal" if args.modality == "thermal" else "rgb"
+        print(f"mining {rec.name} through run's {camera} path ...", flush=True)
+        cp = mine_recording(rec, camera=camera, params=mine, geometry=geometry)
         if not len(cp.labels):
-            raise UsageError(f"expected thermal frames with a truth box in {rec}, found none")
+            raise UsageError(f"expected {camera} frames with a truth box in {rec}, found none")
         patches.append(cp.patches)
         labels.append(cp.labels)
         per_clip[rec.name] = {"drone": int(cp.labels.sum()), "other": int(len(cp.labels) - cp.labels.sum())}
