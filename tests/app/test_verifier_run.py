@@ -139,3 +139,16 @@ def test_sweep_and_compare_files_name_verifiers_relative_to_themselves(tmp_path)
     assert out == {"thermal_verifier": str(tmp_path / "w" / "v.pt"), "rgb_verifier": "shipped", "iso_threshold": 3}
     with pytest.raises(UsageError, match="^sweep s.toml: thermal_verifier: expected an existing file, found '.*none.pt'$"):
         resolve_files({"thermal_verifier": "none.pt"}, tmp_path, "sweep s.toml")
+
+
+def test_mine_recording_labels_run_s_boxes_against_the_truth(sim_recording):
+    from uav_replay.app.verify_data import mine_recording
+    from uav_replay.pipeline.verify import PATCH_PX
+
+    for camera in ("thermal", "rgb"):
+        cp = mine_recording(sim_recording, camera=camera)
+        assert cp.patches.shape[1:] == (PATCH_PX, PATCH_PX) and len(cp.patches) == len(cp.labels)
+        # the simulated drone is found in most frames: most patches are the drone's
+        assert cp.labels.sum() > 0.8 * len(cp.labels) and len(cp.labels) > 30, (camera, len(cp.labels))
+    with pytest.raises(ValueError, match="expected camera"):
+        mine_recording(sim_recording, camera="lidar")
