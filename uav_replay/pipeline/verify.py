@@ -6,7 +6,7 @@ drone (boxes on 72 % / 45 % of the frames of such clips, README). The verifier l
 box's patch only: a ``PATCH_PX`` square of the grey image around the box, ``context`` times its
 longer side (so the outline and a ring of background are in it, at any range), normalised by its
 own median and spread (so neither the camera's AGC nor its bit depth matters), scored by a small
-CNN (:class:`VerifierNet`, 4 convolutions, 34 k parameters, ~0.1 ms a patch on this CPU).
+CNN (:func:`build_net`, 4 convolutions, 34 k parameters, 0.7 ms a patch on this 2-core CPU).
 
 One frame's verdict is noisy (a bird with its wings folded is a dark blob like a drone), so it is
 used twice (:class:`TrackEvidence`):
