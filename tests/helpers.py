@@ -37,6 +37,23 @@ def _shared_data() -> Path:
 
 SHARED_DATA = _shared_data()
 
+# CI (``.ci/run``) sets this: there a missing data set is a failure, never a quiet skip.
+STRICT_ENV = "UAV_REPLAY_REQUIRE_DATA"
+
+
+def require_data(path: Path, what: str) -> Path:
+    """``path`` when it exists. Otherwise the test is skipped (a checkout without ``../shared/data``)
+    or, with ``$UAV_REPLAY_REQUIRE_DATA=1`` (CI), fails: a suite that silently skipped its tests on
+    real data would pass without ever reading it."""
+    import pytest
+
+    if path.exists():
+        return path
+    msg = f"{what} not found at {path}"
+    if os.environ.get(STRICT_ENV) == "1":
+        pytest.fail(f"{msg} ({STRICT_ENV}=1: the real reference data must be there)")
+    pytest.skip(msg)
+
 
 def copy_without(src: Path, dst: Path, *, drop_topics: Iterable[str] = (), rename: dict[str, str] | None = None,
                  metadata: bool = True) -> Path:

@@ -5,7 +5,7 @@ Training clips only: the held-out ones are for ``benchmarks/bench_thermal_heldou
 
 import pytest
 
-from tests.helpers import SHARED_DATA
+from tests.helpers import SHARED_DATA, require_data
 from uav_replay.app.clip_eval import score_clip
 from uav_replay.app.clips import Split, list_clips
 from uav_replay.pipeline.thermal import ThermalParams, clip_params
@@ -16,8 +16,7 @@ CLIPS = ("IR_DRONE_014", "IR_DRONE_050")  # the drone above a bright tree line, 
 
 @pytest.fixture(scope="module")
 def clips():
-    if not (DATA / "Video_IR").is_dir():
-        pytest.skip(f"real thermal clips not found at {DATA}")
+    require_data(DATA / "Video_IR", "real thermal clips")
     found = {c.name: c for c in list_clips(DATA, "thermal", split=Split.TRAIN)}
     assert set(CLIPS) <= set(found)
     return [found[n] for n in CLIPS]

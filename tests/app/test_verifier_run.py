@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.helpers import SHARED_DATA, constant_verifier
+from tests.helpers import SHARED_DATA, constant_verifier, require_data
 from uav_replay.app.overrides import apply_overrides
 from uav_replay.app.runner import Runner, RunParams
 from uav_replay.app.weights import default_verifier_path, load_verifier
@@ -83,8 +83,7 @@ CLIPS = SHARED_DATA / "svanstrom-train"
 
 def test_train_verifier_from_a_clip_folder(tmp_path):
     """Two training clips (one drone, one bird) in a Svanström-layout folder of links: mined, trained, loadable."""
-    if not (CLIPS / "Video_IR").is_dir():
-        pytest.skip(f"real thermal clips not found at {CLIPS}")
+    require_data(CLIPS / "Video_IR", "real thermal clips")
     root = tmp_path / "clips"
     for sub, names in (("Video_IR", ("IR_DRONE_014.mp4", "IR_BIRD_003.mp4")),
                        ("labels/IR", ("IR_DRONE_014_LABELS.csv", "IR_BIRD_003_LABELS.csv"))):

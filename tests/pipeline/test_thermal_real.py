@@ -6,10 +6,10 @@ import cv2
 import numpy as np
 import pytest
 
-from tests.helpers import SHARED_DATA
+from tests.helpers import SHARED_DATA, require_data
 from uav_replay.geometry import box_iou_xyxy
 from uav_replay.pipeline.thermal import ThermalParams, detect_thermal, roi_around_box
-from uav_replay.pipeline.track import BoxTracker, TrackerInput, TrackerParams, z_to_box
+from uav_replay.pipeline.track import BoxTracker, TrackerInput, TrackerParams
 
 DATA = SHARED_DATA / "antiuav-thermal"
 # The overlay's fixed place on these frames: two text lines and the top ruler (y < 95 px).
@@ -21,8 +21,7 @@ TRACK = TrackerParams(birth_hits=1, max_misses=2)
 
 
 def _frames():
-    if not (DATA / "images").is_dir():
-        pytest.skip(f"real thermal frames not found at {DATA}")
+    require_data(DATA / "images", "real thermal frames")
     def key(p: Path):
         parts = p.stem.split("_")
         return int(parts[-2]), int(parts[-1])

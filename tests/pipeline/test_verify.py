@@ -103,14 +103,13 @@ def test_track_verifier_gates_and_judges():
 
 
 def test_verified_detector_drops_the_boxes_the_verifier_rejects():
-    from tests.helpers import SHARED_DATA
+    from tests.helpers import SHARED_DATA, require_data
     from uav_replay.app.clips import Split, iter_clip, list_clips
     from uav_replay.app.weights import load_detector
     from uav_replay.pipeline.verify import VerifiedDetector
 
     root = SHARED_DATA / "svanstrom-train"
-    if not (root / "Video_V").is_dir():
-        pytest.skip(f"real visible clips not found at {root}")
+    require_data(root / "Video_V", "real visible clips")
     clip = next(c for c in list_clips(root, "visible", split=Split.TRAIN) if c.name == "V_DRONE_002")
     det = load_detector(None)
     imgs = [f.image for f in iter_clip(clip, every=40, labelled_only=True)][:6]
