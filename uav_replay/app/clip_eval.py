@@ -10,13 +10,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from uav_replay.app.clips import Clip, iter_clip
+from uav_replay.app.clips import CLIP_DT_S, Clip, iter_clip
 from uav_replay.geometry import box_iou_xyxy
 from uav_replay.pipeline.thermal import ThermalParams
 from uav_replay.pipeline.thermal_track import ThermalTracker
 from uav_replay.pipeline.verify import CropVerifier
 
-CLIP_DT_S = 1 / 30  # the Svanström clips are 30 fps
 
 
 @dataclass(frozen=True, slots=True)

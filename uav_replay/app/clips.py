@@ -34,6 +34,7 @@ import numpy as np
 from uav_replay.errors import ReplayError
 from uav_replay.pipeline.rgb_train import TrainSample
 
+CLIP_DT_S = 1 / 30  # the Svanström clips are 30 fps
 MODALITY_DIRS = {"thermal": ("Video_IR", "IR"), "visible": ("Video_V", "V")}
 CLASSES = ("DRONE", "BIRD", "AIRPLANE", "HELICOPTER")
 _NAME = re.compile(r"^(IR|V)_(DRONE|BIRD|AIRPLANE|HELICOPTER)_(\d+)$")

@@ -17,13 +17,12 @@ from typing import Iterable, Iterator
 
 import numpy as np
 
-from uav_replay.app.clips import Clip, iter_clip
+from uav_replay.app.clips import CLIP_DT_S, Clip, iter_clip
 from uav_replay.geometry import box_iou_xyxy
 from uav_replay.pipeline.thermal import clip_params
 from uav_replay.pipeline.thermal_track import ThermalTracker
 from uav_replay.pipeline.verify import PATCH_PX, PatchGeometry, extract_patches, luma
 
-CLIP_DT_S = 1 / 30
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,11 +69,10 @@ def mine_clip(clip: Clip, *, detector=None, params: MineParams = MineParams(),
         raise ValueError("expected an RGB detector to mine a visible clip, found None")
     patches, labels = [], []
     for f in iter_clip(clip):
-        thermal = tracker is not None
-        if not thermal and f.index % p.rgb_every:
+        if tracker is None and f.index % p.rgb_every:
             continue
         gray = luma(f.image)
-        if thermal:
+        if tracker is not None:
             st = tracker.step(gray, dt_s=CLIP_DT_S)
             found = [st.detection.boxes_xyxy_px.reshape(-1, 4)]
             if st.track.box_xyxy_px is not None:

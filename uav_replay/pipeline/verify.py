@@ -24,7 +24,7 @@ in px of that image.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import cv2
@@ -251,8 +251,6 @@ class VerifiedDetector:
         return self.detector.params
 
     def detect(self, image_bgr: np.ndarray, *, roi_xyxy: np.ndarray | None = None) -> Any:
-        from dataclasses import replace
-
         r = self.detector.detect(image_bgr, roi_xyxy=roi_xyxy)
         if not len(r.scores):
             return r
