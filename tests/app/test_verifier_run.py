@@ -58,6 +58,7 @@ def test_shipped_verifier_loads_and_foreign_weights_are_one_line_errors(tmp_path
     assert default_verifier_path("thermal").is_file()
     v = load_verifier(None, modality="thermal")
     assert v.modality == "thermal" and v.info["n_patches"] > 10_000
+    assert load_verifier("shipped").info == v.info  # RunParams' word for the shipped file
     with pytest.raises(PipelineError, match="expected uav-replay-verifier weights"):
         load_verifier(default_verifier_path("thermal").with_name("rgb_detector.pt"))
     with pytest.raises(PipelineError, match="expected a visible verifier, found one for thermal"):

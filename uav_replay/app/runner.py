@@ -227,12 +227,12 @@ class Runner:
         self.thermal_background: ThermalBackground | None = None  # likewise
         self.fixture_cue = FixtureCue(params.thermal_fixtures) if params.thermal_fixtures is not None else None
         self.verifiers: dict[str, TrackVerifier] = {}
-        self.unverified = {"rgb": 0, "thermal": 0}  # frames whose track the verifier withheld
         if params.thermal_verifier is not None and "thermal" in params.cameras and not params.passthrough:
             from uav_replay.app.weights import load_verifier
 
-            v = None if params.thermal_verifier == "shipped" else params.thermal_verifier
-            self.verifiers["thermal"] = TrackVerifier(load_verifier(v, modality="thermal"), params.verify)
+            self.verifiers["thermal"] = TrackVerifier(load_verifier(params.thermal_verifier, modality="thermal"),
+                                                      params.verify)
+        self.unverified = {c: 0 for c in self.verifiers}  # frames whose track the verifier withheld
         self.t0_ns: int | None = None
         self.sync_stats = None
         self.skipped: list[str] = []
@@ -252,8 +252,7 @@ class Runner:
         from uav_replay.app.weights import load_verifier
         from uav_replay.pipeline.verify import VerifiedDetector
 
-        v = None if self.params.rgb_verifier == "shipped" else self.params.rgb_verifier
-        return VerifiedDetector(detector, load_verifier(v, modality="visible"))
+        return VerifiedDetector(detector, load_verifier(self.params.rgb_verifier, modality="visible"))
 
     def detector(self):
         if self._detector is None:

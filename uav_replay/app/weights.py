@@ -49,14 +49,15 @@ def default_verifier_path(modality: str) -> Path:
 def load_verifier(path: str | Path | None = None, *, modality: str = "thermal") -> CropVerifier:
     """Load a crop verifier written by ``uav-replay train --verifier``.
 
-    :param path: a ``.pt`` file; None means the shipped verifier of ``modality``.
+    :param path: a ``.pt`` file; None or ``"shipped"`` (``RunParams``' word for it) means the shipped
+        verifier of ``modality``.
     :raises PipelineError: missing, unreadable or not a verifier's weights (exit 6), or one trained
         for the other modality.
     """
     import torch
 
 
-    path = default_verifier_path(modality) if path is None else Path(path)
+    path = default_verifier_path(modality) if path in (None, "shipped") else Path(path)
     if not path.is_file():
         raise PipelineError(f"expected verifier weights at {path}, found no file")
     try:
